@@ -271,8 +271,9 @@ def main(argv=None) -> int:
     p.add_argument("--ops", default="gwc_volume,concat_volume,cost_volume,soft_argmin,upsample_soft_argmin")
     p.add_argument("--reps", type=int, default=None, help="timed repetitions (default 5 CPU, 50 CUDA)")
     p.add_argument("--no-compile", action="store_true", help="skip torch.compile(reference)")
-    p.add_argument("--compile-first-shape-only", action="store_true",
-                   help="torch.compile(reference) only at the first shape (compiles are slow)")
+    p.add_argument("--compile-first-shape-only", nargs="?", const="all", default=None, metavar="OPS",
+                   help="torch.compile(reference) only at the first shape (compiles are slow), for"
+                   " every op or for the comma list OPS")
     p.add_argument("--no-reference", action="store_true", help="skip the reference loop")
     p.add_argument("--shapes", default=None,
                    help="comma list of shape-name prefixes to run (default: all of the device's)")
@@ -291,6 +292,7 @@ def main(argv=None) -> int:
     if args.shapes:
         prefixes = tuple(args.shapes.split(","))
         shapes = {k: v for k, v in shapes.items() if k.startswith(prefixes)}
+    first_shape_ops = (args.compile_first_shape_only or "").split(",")
     if device == "cpu":
         fix_malloc_mmap_threshold()
     bandwidth = copy_bandwidth(device)
@@ -320,7 +322,8 @@ def main(argv=None) -> int:
                 impls = {"fused": fused, **others}
                 if not args.no_reference:
                     impls["reference"] = ref
-                if not args.no_compile and not (args.compile_first_shape_only and si > 0):
+                first_only = first_shape_ops == ["all"] or op in first_shape_ops
+                if not args.no_compile and not (first_only and si > 0):
                     torch._dynamo.reset()
                     impls["compile(reference)"] = torch.compile(ref, dynamic=False)
                 for impl, fn in impls.items():

@@ -56,22 +56,22 @@ struct SoftArgminState {
     q = T(0);
   }
 
+  // Branch-free (selects only), so that the lanes of a GPU warp, and the pixels of a CPU
+  // row, never split between a rescaling path and an accumulating one.  t = exp(-|v - m|)
+  // is the weight of the smaller of v and m relative to the larger.
   GWC_HD void push(T v, T k) {
-    if (v > m) {
-      const T a = exp_(m - v);  // 0 for the first element (m = -inf)
-      if (kEntropy) q = s == T(0) ? T(0) : (q + (m - v) * s) * a;  // re-centre on v
-      s = s * a + T(1);
-      e = e * a + k;
-      m = v;
-    } else {
-      // exp(-inf - m) is 0, but -inf - (-inf) is NaN: keep -inf costs out of the sums
-      // even while every cost so far is -inf.  NaN costs still propagate.
-      const bool impossible = v == T(-INFINITY);
-      const T p = impossible ? T(0) : exp_(v - m);
-      s += p;
-      e += k * p;
-      if (kEntropy && !impossible) q += (v - m) * p;
-    }
+    const T diff = v - m;
+    const bool up = v > m;  // a new maximum: rescale the sums by t, v's own weight is 1
+    // exp(-inf - m) is 0, but -inf - (-inf) is NaN: keep -inf costs out of the sums even
+    // while every cost so far is -inf.  NaN costs still propagate (v > m is false for them).
+    const bool impossible = v == T(-INFINITY);
+    const T neg_abs = up ? -diff : diff;
+    const T t = impossible ? T(0) : exp_(neg_abs);  // 0 for the first element (m = -inf)
+    if (kEntropy)  // re-centred on v when up; 0 * (-inf) terms are selected away
+      q = up ? (s == T(0) ? T(0) : (q + neg_abs * s) * t) : (impossible ? q : q + neg_abs * t);
+    s = up ? s * t + T(1) : s + t;
+    e = up ? e * t + k : e + k * t;
+    m = up ? v : m;
   }
 
   // sum_k k * softmax(c)_k

@@ -25,29 +25,47 @@ def _seed():
     torch.manual_seed(0)
 
 
+# Layouts of test inputs: contiguous; a strided view of a larger tensor; contiguous but one
+# element into its storage, so that no row is aligned for the kernels' vector accesses.
+LAYOUTS = [True, False, "offset"]
+LAYOUT_IDS = ["contig", "strided", "offset"]
+
+
+def at_storage_offset_one(t):
+    """A contiguous copy of t whose data starts one element into its storage."""
+    flat = torch.empty(t.numel() + 1, dtype=t.dtype, device=t.device)
+    view = flat[1:].view(t.shape)
+    view.copy_(t)
+    return view
+
+
 def make_features(shape, dtype, device, contiguous, requires_grad=False):
-    """Two [B, C, H, W] tensors; non-contiguous ones are strided views of larger tensors."""
+    """Two [B, C, H, W] tensors in one of LAYOUTS (contiguous: True, False or "offset")."""
     b, c, h, w = shape
     out = []
     for _ in range(2):
-        if contiguous:
-            t = torch.randn(b, c, h, w, dtype=torch.float64)
-        else:
+        if contiguous is False:
             t = torch.randn(b, c, w, 2 * h + 1, dtype=torch.float64).transpose(2, 3)[:, :, 1::2]
+        else:
+            t = torch.randn(b, c, h, w, dtype=torch.float64)
         t = t.to(device=device, dtype=dtype)
+        if contiguous == "offset":
+            t = at_storage_offset_one(t)
         if min(shape) > 1:  # torch calls views with size-1 or empty dims contiguous
-            assert t.is_contiguous() == contiguous
+            assert t.is_contiguous() == (contiguous is not False)
         out.append(t.requires_grad_(requires_grad))
     return out
 
 
 def make_cost(shape, dtype, device, contiguous, scale=4.0):
+    """A [B, D, H, W] cost in one of LAYOUTS."""
     b, d, h, w = shape
-    if contiguous:
-        t = torch.randn(b, d, h, w, dtype=torch.float64)
-    else:
+    if contiguous is False:
         t = torch.randn(b, h, w, d, dtype=torch.float64).permute(0, 3, 1, 2)
-    return (t * scale).to(device=device, dtype=dtype)
+    else:
+        t = torch.randn(b, d, h, w, dtype=torch.float64)
+    t = (t * scale).to(device=device, dtype=dtype)
+    return at_storage_offset_one(t) if contiguous == "offset" else t
 
 
 def assert_close_as_precise_as_reference(ours, ref_same_dtype, ref64):

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from gwcnet import read_checkpoint, train
 
@@ -51,8 +52,15 @@ def test_two_process_gloo_run_matches_one_process(tmp_path):
     assert summary["validation"]["images"] == 2
     assert "[rank 1]" not in (ddp_dir / "train.log").read_text()  # rank 0's log only
 
-    single = train.run_training(train.parse_args(
-        ["--logdir", str(tmp_path / "one"), *TINY, "--accum-steps", "2"]))
+    # The same thread count as the workers (OMP_NUM_THREADS=1): on some CPUs the convolutions
+    # reduce in a thread-count-dependent order, and two training steps amplify the rounding.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        single = train.run_training(train.parse_args(
+            ["--logdir", str(tmp_path / "one"), *TINY, "--accum-steps", "2"]))
+    finally:
+        torch.set_num_threads(threads)
     assert single["world_size"] == 1
     ddp_rows, one_rows = _losses(ddp_dir), _losses(tmp_path / "one")
     assert len(ddp_rows) == len(one_rows) == 2

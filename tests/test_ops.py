@@ -10,9 +10,12 @@ from conftest import (
     CUDA,
     DEVICES,
     FLOAT_DTYPES,
+    LAYOUT_IDS,
+    LAYOUTS,
     assert_close_as_precise_as_reference,
     assert_compiled_matches_eager,
     assert_independent_of_thread_count,
+    at_storage_offset_one,
     capture_and_replay,
     grads,
     make_cost,
@@ -34,6 +37,10 @@ SHAPES = [
     (2, 16, 3, 133, 50, 2),  # more than one x tile and one disparity block on CUDA
     (1, 20, 2, 37, 13, 1),  # C/G = 20: several channel chunks on CUDA
     (1, 18, 2, 21, 8, 2),  # C/G = 9: a partial channel chunk
+    (1, 8, 3, 24, 11, 2),  # W a multiple of 8: the CUDA kernels' vector paths
+    (2, 16, 3, 136, 50, 4),  # ... with two x tiles and two disparity blocks
+    (1, 40, 2, 40, 13, 2),  # ... with C/G = 20
+    (2, 8, 200, 16, 5, 2),  # more tiles than the CUDA forward's persistent grid has blocks
     (0, 4, 3, 6, 4, 2),  # B = 0
     (1, 4, 0, 6, 4, 2),  # H = 0
     (1, 4, 3, 0, 4, 2),  # W = 0
@@ -49,7 +56,7 @@ GRAD_SHAPES = [(1, 4, 2, 5, 3, 2), (2, 3, 2, 3, 5, 3), (1, 2, 1, 1, 2, 1), (1, 6
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
-@pytest.mark.parametrize("contiguous", [True, False], ids=["contig", "strided"])
+@pytest.mark.parametrize("contiguous", LAYOUTS, ids=LAYOUT_IDS)
 @pytest.mark.parametrize("shape", SHAPES, ids=SHAPE_IDS)
 def test_gwc_volume_forward(device, dtype, contiguous, shape):
     b, c, h, w, d, g = shape
@@ -66,7 +73,7 @@ def test_gwc_volume_forward(device, dtype, contiguous, shape):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
-@pytest.mark.parametrize("contiguous", [True, False], ids=["contig", "strided"])
+@pytest.mark.parametrize("contiguous", LAYOUTS, ids=LAYOUT_IDS)
 @pytest.mark.parametrize("shape", SHAPES, ids=SHAPE_IDS)
 def test_concat_volume_forward(device, dtype, contiguous, shape):
     b, c, h, w, d, _ = shape
@@ -77,12 +84,21 @@ def test_concat_volume_forward(device, dtype, contiguous, shape):
     assert torch.equal(out.cpu(), reference.concat_volume(left.cpu(), right.cpu(), d))
 
 
-COST_SHAPES = [(1, 5, 3, 4), (2, 1, 2, 3), (1, 48, 3, 17), (3, 7, 1, 1), (0, 4, 2, 2), (1, 4, 0, 3)]
+# (2, 6, 2, 6) and (1, 5, 3, 4): planes of a multiple of 4 pixels, the CUDA vector path.
+COST_SHAPES = [
+    (1, 5, 3, 4),
+    (2, 6, 2, 6),
+    (2, 1, 2, 3),
+    (1, 48, 3, 17),
+    (3, 7, 1, 1),
+    (0, 4, 2, 2),
+    (1, 4, 0, 3),
+]
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
-@pytest.mark.parametrize("contiguous", [True, False], ids=["contig", "strided"])
+@pytest.mark.parametrize("contiguous", LAYOUTS, ids=LAYOUT_IDS)
 @pytest.mark.parametrize("shape", COST_SHAPES, ids=str)
 def test_soft_argmin_forward(device, dtype, contiguous, shape):
     cost = make_cost(shape, dtype, device, contiguous)
@@ -137,11 +153,14 @@ def test_soft_argmin_gradcheck(device, contiguous, shape):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
+@pytest.mark.parametrize("contiguous", [True, "offset"], ids=["contig", "offset"])
 @pytest.mark.parametrize("shape", SHAPES, ids=SHAPE_IDS)
-def test_gwc_volume_backward_matches_reference(device, dtype, shape):
+def test_gwc_volume_backward_matches_reference(device, dtype, contiguous, shape):
     b, c, h, w, d, g = shape
-    left, right = make_features((b, c, h, w), dtype, device, True)
+    left, right = make_features((b, c, h, w), dtype, device, contiguous)
     grad_out = torch.randn(b, g, d, h, w, dtype=torch.float64).to(device=device, dtype=dtype)
+    if contiguous == "offset":
+        grad_out = at_storage_offset_one(grad_out)
     ours = grads(lambda x, y: gwc_ops.gwc_volume(x, y, d, g), (left, right), grad_out)
     f = lambda x, y: reference.gwc_volume(x, y, d, g)  # noqa: E731
     ref64 = grads(f, [to_reference_dtype(t) for t in (left, right)], grad_out.double().cpu())
@@ -152,11 +171,14 @@ def test_gwc_volume_backward_matches_reference(device, dtype, shape):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
+@pytest.mark.parametrize("contiguous", [True, "offset"], ids=["contig", "offset"])
 @pytest.mark.parametrize("shape", SHAPES, ids=SHAPE_IDS)
-def test_concat_volume_backward_matches_reference(device, dtype, shape):
+def test_concat_volume_backward_matches_reference(device, dtype, contiguous, shape):
     b, c, h, w, d, _ = shape
-    left, right = make_features((b, c, h, w), dtype, device, True)
+    left, right = make_features((b, c, h, w), dtype, device, contiguous)
     grad_out = torch.randn(b, 2 * c, d, h, w, dtype=torch.float64).to(device=device, dtype=dtype)
+    if contiguous == "offset":
+        grad_out = at_storage_offset_one(grad_out)
     ours = grads(lambda x, y: gwc_ops.concat_volume(x, y, d), (left, right), grad_out)
     f = lambda x, y: reference.concat_volume(x, y, d)  # noqa: E731
     ref64 = grads(f, [to_reference_dtype(t) for t in (left, right)], grad_out.double().cpu())
@@ -167,11 +189,15 @@ def test_concat_volume_backward_matches_reference(device, dtype, shape):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
+@pytest.mark.parametrize("contiguous", [True, "offset"], ids=["contig", "offset"])
 @pytest.mark.parametrize("shape", COST_SHAPES, ids=str)
-def test_soft_argmin_backward_matches_reference(device, dtype, shape):
-    cost = make_cost(shape, dtype, device, True)
+def test_soft_argmin_backward_matches_reference(device, dtype, contiguous, shape):
+    cost = make_cost(shape, dtype, device, contiguous)
     grad_out = torch.randn(shape[0], shape[2], shape[3], dtype=torch.float64)
-    ours = grads(gwc_ops.soft_argmin, [cost], grad_out.to(device=device, dtype=dtype))[0]
+    grad_dev = grad_out.to(device=device, dtype=dtype)
+    if contiguous == "offset":
+        grad_dev = at_storage_offset_one(grad_dev)
+    ours = grads(gwc_ops.soft_argmin, [cost], grad_dev)[0]
     ref64 = grads(reference.soft_argmin, [to_reference_dtype(cost)], grad_out)[0]
     ref = grads(reference.soft_argmin, [cost.cpu()], grad_out.to(dtype))[0]
     assert_close_as_precise_as_reference(ours.cpu(), ref, ref64)

@@ -4,14 +4,12 @@
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
 #include <vector>
 
-#include "../checks.h"
 #include "../gwc_math.h"
+#include "../soft_argmin_host.h"
 
 namespace gwc_ops {
 namespace {
@@ -73,64 +71,35 @@ void soft_argmin_backward_kernel(const scalar_t* __restrict__ grad,
   });
 }
 
-void check_cpu(const char* op, const at::Tensor& t) {
-  TORCH_CHECK(t.device().is_cpu(), op, ": expected CPU tensors, got ", t.device());
-}
-
-std::tuple<at::Tensor, at::Tensor> forward(const at::Tensor& cost, bool with_stats) {
-  checks::check_cost("soft_argmin", cost);
-  check_cpu("soft_argmin", cost);
-  const auto c = cost.contiguous();
-  const int64_t B = c.size(0), D = c.size(1), H = c.size(2), W = c.size(3);
-  auto disp = at::empty({B, H, W}, c.options());
-  auto stats = with_stats ? at::empty({2, B, H, W}, c.options().dtype(
-                                                     checks::soft_argmin_stats_dtype(
-                                                         c.scalar_type())))
-                          : at::Tensor();
-  if (disp.numel() == 0) return {disp, stats};
-  AT_DISPATCH_FLOATING_TYPES_AND2(
-      at::kHalf, at::kBFloat16, c.scalar_type(), "soft_argmin_cpu", [&] {
-        soft_argmin_forward_kernel<scalar_t>(
-            c.const_data_ptr<scalar_t>(), disp.mutable_data_ptr<scalar_t>(),
-            with_stats ? stats.mutable_data_ptr<acc_t<scalar_t>>() : nullptr, B, D, H, W);
-      });
-  return {disp, stats};
-}
-
-at::Tensor soft_argmin_cpu(const at::Tensor& cost) {
-  return std::get<0>(forward(cost, /*with_stats=*/false));
-}
-
-std::tuple<at::Tensor, at::Tensor> soft_argmin_forward_cpu(const at::Tensor& cost) {
-  return forward(cost, /*with_stats=*/true);
-}
-
-at::Tensor soft_argmin_backward_cpu(const at::Tensor& grad, const at::Tensor& cost,
-                                    const at::Tensor& stats) {
-  checks::check_soft_argmin_backward(grad, cost, stats);
-  check_cpu("soft_argmin_backward", cost);
-  const auto g = grad.contiguous();
-  const auto c = cost.contiguous();
-  const auto st = stats.contiguous();
-  const int64_t B = c.size(0), D = c.size(1), H = c.size(2), W = c.size(3);
-  auto grad_cost = at::empty_like(c);
-  if (grad_cost.numel() == 0) return grad_cost;
-  AT_DISPATCH_FLOATING_TYPES_AND2(
-      at::kHalf, at::kBFloat16, c.scalar_type(), "soft_argmin_backward_cpu", [&] {
-        soft_argmin_backward_kernel<scalar_t>(
-            g.const_data_ptr<scalar_t>(), c.const_data_ptr<scalar_t>(),
-            st.const_data_ptr<acc_t<scalar_t>>(), grad_cost.mutable_data_ptr<scalar_t>(), B, D,
-            H, W);
-      });
-  return grad_cost;
-}
-
 }  // namespace
 
+template <>
+void SoftArgminKernels<Backend::kCPU>::forward(const at::Tensor& cost, at::Tensor& disp,
+                                               at::Tensor& stats) {
+  const int64_t B = cost.size(0), D = cost.size(1), H = cost.size(2), W = cost.size(3);
+  AT_DISPATCH_FLOATING_TYPES_AND2(
+      at::kHalf, at::kBFloat16, cost.scalar_type(), "soft_argmin_cpu", [&] {
+        soft_argmin_forward_kernel<scalar_t>(
+            cost.const_data_ptr<scalar_t>(), disp.mutable_data_ptr<scalar_t>(),
+            stats.defined() ? stats.mutable_data_ptr<acc_t<scalar_t>>() : nullptr, B, D, H, W);
+      });
+}
+
+template <>
+void SoftArgminKernels<Backend::kCPU>::backward(const at::Tensor& grad, const at::Tensor& cost,
+                                                const at::Tensor& stats, at::Tensor& grad_cost) {
+  const int64_t B = cost.size(0), D = cost.size(1), H = cost.size(2), W = cost.size(3);
+  AT_DISPATCH_FLOATING_TYPES_AND2(
+      at::kHalf, at::kBFloat16, cost.scalar_type(), "soft_argmin_backward_cpu", [&] {
+        soft_argmin_backward_kernel<scalar_t>(
+            grad.const_data_ptr<scalar_t>(), cost.const_data_ptr<scalar_t>(),
+            stats.const_data_ptr<acc_t<scalar_t>>(), grad_cost.mutable_data_ptr<scalar_t>(), B,
+            D, H, W);
+      });
+}
+
 TORCH_LIBRARY_IMPL(gwc_ops, CPU, m) {
-  m.impl("soft_argmin", TORCH_FN(soft_argmin_cpu));
-  m.impl("_soft_argmin_forward", TORCH_FN(soft_argmin_forward_cpu));
-  m.impl("_soft_argmin_backward", TORCH_FN(soft_argmin_backward_cpu));
+  register_soft_argmin<Backend::kCPU>(m);
 }
 
 }  // namespace gwc_ops

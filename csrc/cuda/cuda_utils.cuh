@@ -1,4 +1,5 @@
-// Helpers shared by the CUDA kernels: launch checks and four-wide stores.
+// Helpers shared by the CUDA kernels: launch checks, four-wide loads and stores, and
+// asynchronous global-to-shared copies.
 #pragma once
 
 #include <c10/cuda/CUDAException.h>
@@ -12,6 +13,25 @@ namespace gwc_ops {
 namespace cuda {
 
 inline int64_t ceil_div(int64_t a, int64_t b) { return (a + b - 1) / b; }
+
+// Division of 32-bit indices n < 2^31 by a divisor fixed at launch, as a multiply-high and
+// a shift (the round-up method of Granlund and Montgomery): a 64-bit `/` or `%` is a call
+// of a ~100-instruction routine on the GPU, which in the index decoding of a tile loop
+// costs more than the tile's arithmetic.
+struct IntDivider {
+  uint32_t divisor = 1, multiplier = 0, shift = 0;
+
+  IntDivider() = default;
+  explicit IntDivider(int64_t d) : divisor(static_cast<uint32_t>(d)) {
+    TORCH_CHECK(d >= 1 && d <= (int64_t(1) << 31), "IntDivider: divisor ", d, " out of range");
+    while (shift < 32 && (uint64_t(1) << shift) < d) ++shift;
+    multiplier = static_cast<uint32_t>(((uint64_t(1) << 32) * ((uint64_t(1) << shift) - d)) / d + 1);
+  }
+  __device__ __forceinline__ uint32_t div(uint32_t n) const {
+    return (__umulhi(n, multiplier) + n) >> shift;
+  }
+  __device__ __forceinline__ uint32_t mod(uint32_t n) const { return n - div(n) * divisor; }
+};
 
 // Four consecutive elements, aligned so that one 16-byte (8 for half types) store writes them.
 template <typename T>
@@ -35,12 +55,65 @@ __device__ __forceinline__ void store4(T* p, const T (&vals)[4], int64_t x, int6
   }
 }
 
-// Four consecutive shared-memory values starting at a 4-aligned index.
-template <typename T>
-__device__ __forceinline__ void load4(const T* p, T (&out)[4]) {
+// Four consecutive shared-memory values starting at a 4-aligned index, converted to A.
+template <typename T, typename A>
+__device__ __forceinline__ void load4(const T* p, A (&out)[4]) {
   const Vec4<T> v = *reinterpret_cast<const Vec4<T>*>(p);
 #pragma unroll
-  for (int j = 0; j < 4; ++j) out[j] = v.v[j];
+  for (int j = 0; j < 4; ++j) out[j] = static_cast<A>(v.v[j]);
+}
+
+// An unsigned type of each copy width, for the plain-copy path of cp_async.
+template <int kBytes>
+struct CopyWord;
+template <>
+struct CopyWord<2> {
+  using type = unsigned short;
+};
+template <>
+struct CopyWord<4> {
+  using type = unsigned int;
+};
+template <>
+struct CopyWord<8> {
+  using type = uint2;
+};
+template <>
+struct CopyWord<16> {
+  using type = uint4;
+};
+
+// kBytes bytes from global src to shared dst, or zeros when !valid (src is then not read).
+// From sm_80 on this is an asynchronous copy (cp.async, completed by cp_async_wait);
+// before sm_80, and for copies under the 4-byte minimum of cp.async, a plain load and
+// store.  kBytes is 2, 4, 8 or 16 and both addresses are aligned to it.
+template <int kBytes>
+__device__ __forceinline__ void cp_async(void* dst, const void* src, bool valid) {
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+  if constexpr (kBytes >= 4) {
+    const unsigned s = static_cast<unsigned>(__cvta_generic_to_shared(dst));
+    asm volatile("cp.async.ca.shared.global [%0], [%1], %2, %3;\n" ::"r"(s), "l"(src),
+                 "n"(kBytes), "r"(valid ? kBytes : 0));
+    return;
+  }
+#endif
+  using Word = typename CopyWord<kBytes>::type;
+  *reinterpret_cast<Word*>(dst) = valid ? *reinterpret_cast<const Word*>(src) : Word{};
+}
+
+// Closes the group of cp_async copies issued since the last commit.
+__device__ __forceinline__ void cp_async_commit() {
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+  asm volatile("cp.async.commit_group;\n" ::);
+#endif
+}
+
+// Waits until at most kPending of this thread's committed groups are still in flight.
+template <int kPending>
+__device__ __forceinline__ void cp_async_wait() {
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+  asm volatile("cp.async.wait_group %0;\n" ::"n"(kPending));
+#endif
 }
 
 }  // namespace cuda

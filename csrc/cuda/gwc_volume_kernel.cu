@@ -3,8 +3,8 @@
 // Both kernels are register-tiled: a thread owns four consecutive pixels x..x+3 of one
 // image row and eight consecutive disparities, so one aligned 4-wide shared-memory load of
 // a feature row serves up to 32 multiply-adds.  Feature rows are staged in shared memory
-// (in the accumulation type) with zeros outside the image, which also makes every x < d
-// term vanish; the x < d outputs are then set to exactly 0.  No atomics: each output
+// with zeros outside the image, which also makes every x < d term vanish; the x < d
+// outputs are then set to exactly 0.  No atomics: each output
 // element has one writer and a fixed summation order, so results are deterministic.
 // The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer (cost_volume).
 #include <ATen/Dispatch.h>
@@ -30,86 +30,96 @@ constexpr int kWin = kDPT + kVec;  // feature window a thread reads per channel
 constexpr int kCC = 8;             // channels staged per step
 
 // ---------------------------------------------------------------------------------------
-// Forward.  Block: kRowsF consecutive (b, g, y) rows, one x tile, kTD * kDPT disparities.
-// Group g is channel offset + g of out, which has out_channels channels.  The block walks
-// its rows (and, where C/G > kCC, their channel chunks) as a sequence of stages; the global
-// loads of stage s + 1 go into registers before stage s is computed, so their latency hides
-// behind the arithmetic (Nsight Compute on the one-stage version: 28% occupancy and half of
-// the warps' cycles stalled on these loads).
+// Forward.  A persistent grid (a few blocks per SM) walks the tiles: one (b, g, y) row, one
+// x tile of kXT pixels, kDB disparities.  A tile is computed in stages of kCC channels; the
+// stages' feature rows stream into a ring of kStages shared-memory buffers with
+// asynchronous copies issued kStages - 1 stages ahead, across tile boundaries, so the load
+// latency hides behind the arithmetic and the stores of earlier tiles (Nsight Compute on
+// the first, synchronous version: 28% occupancy and half of the warps' cycles stalled on
+// these loads).  Rows are staged in scalar_t, zero outside the image, in copies of kE
+// elements: kE * sizeof(scalar_t) = 16 bytes where W and the pointers allow, else one
+// element.  Group g is channel offset + g of out, which has out_channels channels.
 constexpr int kTD = 6;
-constexpr int kDB = kTD * kDPT;  // disparities per block
+constexpr int kDB = kTD * kDPT;  // disparities per tile
 constexpr int kThreadsF = kTX * kTD;
-constexpr int kRowsF = 4;                  // rows per block
-constexpr int kLS = kCC * kXT;             // staged left values per stage
-constexpr int kRS = kCC * (kDB + kXT);     // staged right values per stage
-constexpr int kPL = (kLS + kThreadsF - 1) / kThreadsF;
-constexpr int kPR = (kRS + kThreadsF - 1) / kThreadsF;
+constexpr int kRW = kDB + kXT;   // staged right values per channel: x0 - d0 - kDB + [0, kRW)
+constexpr int kStages = 4;
+constexpr int kStageElems = kCC * (kXT + kRW);
+// Staged windows start at multiples of 16 elements (x0, d0 and kDB are), so a copy of
+// kE | 16 elements never straddles x = 0, nor x = W when kE | W.
+static_assert(kXT % 16 == 0 && kDB % 16 == 0, "tile origins must be 16-element aligned");
 
-// One stage's share of the staged feature values of one thread, held in registers between
-// its global loads and its shared-memory stores.
+size_t forward_smem_bytes(size_t elem_size) { return kStages * kStageElems * elem_size; }
+
+// Blocks per SM the register budget is set for (double accumulators need twice the
+// registers).  At 4 the float kernel gets 80 registers and spills a few words outside the
+// channel loop; at 3, 96 registers.  On an H200, 4 was 5-9% faster (bench/NOTES.md).
+// GWC_FWD_BLOCKS_PER_SM overrides it, for benchmarking.
+#ifndef GWC_FWD_BLOCKS_PER_SM
+#define GWC_FWD_BLOCKS_PER_SM 4
+#endif
 template <typename scalar_t>
-struct ForwardStage {
-  using acc = acc_t<scalar_t>;
-  acc l[kPL];
-  acc r[kPR];
+constexpr int kForwardBlocksPerSM = sizeof(acc_t<scalar_t>) > 4 ? 2 : GWC_FWD_BLOCKS_PER_SM;
 
-  // ls[c][i] = left[c0 + c][x0 + i];  rs[c][i] = right[c0 + c][x0 - d0 - kDB + i]; 0 outside.
-  __device__ __forceinline__ void fetch(const scalar_t* __restrict__ left,
-                                        const scalar_t* __restrict__ right, int64_t feat,
-                                        int64_t plane, int64_t c0, int64_t cpg, int64_t x0,
-                                        int64_t d0, int64_t W, int tid) {
-#pragma unroll
-    for (int p = 0; p < kPL; ++p) {
-      const int k = tid + p * kThreadsF;
-      const int c = k / kXT, i = k % kXT;
-      const int64_t x = x0 + i;
-      l[p] = (k < kLS && c0 + c < cpg && x < W) ? acc(left[feat + (c0 + c) * plane + x]) : acc(0);
-    }
-#pragma unroll
-    for (int p = 0; p < kPR; ++p) {
-      const int k = tid + p * kThreadsF;
-      const int c = k / (kDB + kXT), i = k % (kDB + kXT);
-      const int64_t x = x0 - d0 - kDB + i;
-      r[p] = (k < kRS && c0 + c < cpg && x >= 0 && x < W)
-                 ? acc(right[feat + (c0 + c) * plane + x])
-                 : acc(0);
-    }
-  }
-
-  __device__ __forceinline__ void commit(acc* ls, acc* rs, int tid) const {
-#pragma unroll
-    for (int p = 0; p < kPL; ++p)
-      if (tid + p * kThreadsF < kLS) ls[tid + p * kThreadsF] = l[p];
-#pragma unroll
-    for (int p = 0; p < kPR; ++p)
-      if (tid + p * kThreadsF < kRS) rs[tid + p * kThreadsF] = r[p];
-  }
-};
-
-template <typename scalar_t>
-__global__ void __launch_bounds__(kThreadsF, 2)
+template <typename scalar_t, int kE>
+__global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     gwc_forward_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
                        scalar_t* __restrict__ out, int64_t C, int64_t H, int64_t W, int64_t D,
-                       int64_t G, int64_t cpg, acc_t<scalar_t> scale, int64_t out_channels,
-                       int64_t offset, int64_t rows) {
+                       int64_t cpg, acc_t<scalar_t> scale, int64_t out_channels, int64_t offset,
+                       uint32_t tiles, cuda::IntDivider div_chunks, cuda::IntDivider div_dtiles,
+                       cuda::IntDivider div_xtiles, cuda::IntDivider div_H, cuda::IntDivider div_G) {
   using acc = acc_t<scalar_t>;
-  __shared__ alignas(32) acc ls[kCC][kXT];
-  __shared__ alignas(32) acc rs[kCC][kDB + kXT];
+  extern __shared__ __align__(32) unsigned char smem_raw[];
+  scalar_t* ring = reinterpret_cast<scalar_t*>(smem_raw);
 
-  const int64_t row0 = int64_t(blockIdx.x) * kRowsF;  // rows are (b * G + g) * H + y
-  const int64_t nrows = rows - row0 < kRowsF ? rows - row0 : kRowsF;
-  const int64_t x0 = int64_t(blockIdx.y) * kXT;
-  const int64_t d0 = int64_t(blockIdx.z) * kDB;
   const int tx = threadIdx.x, td = threadIdx.y;
   const int tid = td * kTX + tx;
   const int64_t plane = H * W;
-  const int64_t chunks = (cpg + kCC - 1) / kCC;
-  const int64_t stages = nrows * chunks;
-  const int64_t x = x0 + kVec * tx;
-  // Offset of the first feature row of a (b, g, y) row.
-  auto feat_of = [&](int64_t row) {
-    const int64_t bg = row / H;
-    return (((bg / G) * C + (bg % G) * cpg) * H + row % H) * W;
+  const uint32_t chunks = div_chunks.divisor;
+  const uint32_t my_tiles = (tiles - blockIdx.x + gridDim.x - 1) / gridDim.x;
+  const uint32_t stages = my_tiles * chunks;
+
+  // Stage s of this block: tile blockIdx.x + (s / chunks) * gridDim.x, channel chunk
+  // s % chunks.  Tiles are numbered ((row * xtiles) + x tile) * dtiles + disparity tile, and
+  // rows (b * G + g) * H + y.  32-bit indices (the host checks the sizes) and dividers.
+  struct Tile {
+    int64_t b, g, y, x0, d0;
+  };
+  auto tile_of = [&](uint32_t s) {
+    const uint32_t t = blockIdx.x + div_chunks.div(s) * gridDim.x;
+    const uint32_t rx = div_dtiles.div(t);
+    const uint32_t row = div_xtiles.div(rx);
+    const uint32_t bg = div_H.div(row);
+    const uint32_t b = div_G.div(bg);
+    return Tile{b, bg - b * div_G.divisor, row - bg * div_H.divisor,
+                int64_t(rx - row * div_xtiles.divisor) * kXT,
+                int64_t(t - rx * div_dtiles.divisor) * kDB};
+  };
+
+  // Starts the copies of stage s into its ring slot:
+  //   ls[c][i] = left[c0 + c][x0 + i],  rs[c][i] = right[c0 + c][x0 - d0 - kDB + i].
+  auto issue = [&](uint32_t s) {
+    if (s >= stages) return;
+    const Tile t = tile_of(s);
+    const int64_t c0 = int64_t(s - div_chunks.div(s) * chunks) * kCC;
+    const int64_t feat = ((t.b * C + t.g * cpg) * H + t.y) * W;  // the group's first row
+    scalar_t* ls = ring + (s % kStages) * kStageElems;
+    scalar_t* rs = ls + kCC * kXT;
+    constexpr int kBytes = kE * sizeof(scalar_t);
+    for (int k = tid; k < kCC * kXT / kE; k += kThreadsF) {
+      const int c = k / (kXT / kE), i = k % (kXT / kE) * kE;
+      const int64_t x = t.x0 + i;
+      const bool valid = c0 + c < cpg && x < W;
+      cuda::cp_async<kBytes>(ls + c * kXT + i, valid ? left + feat + (c0 + c) * plane + x : left,
+                             valid);
+    }
+    for (int k = tid; k < kCC * kRW / kE; k += kThreadsF) {
+      const int c = k / (kRW / kE), i = k % (kRW / kE) * kE;
+      const int64_t x = t.x0 - t.d0 - kDB + i;
+      const bool valid = c0 + c < cpg && x >= 0 && x < W;
+      cuda::cp_async<kBytes>(rs + c * kRW + i,
+                             valid ? right + feat + (c0 + c) * plane + x : right, valid);
+    }
   };
 
   acc sum[kDPT][kVec];
@@ -120,25 +130,29 @@ __global__ void __launch_bounds__(kThreadsF, 2)
 
   // Thread window in rs: right[x + j - d] for d = d0 + td*kDPT + i is rs[c][base + kDPT + j - i].
   const int base = kVec * tx + kDB - kDPT * (td + 1);
-  ForwardStage<scalar_t> next;
-  next.fetch(left, right, feat_of(row0), plane, 0, cpg, x0, d0, W, tid);
-  for (int64_t s = 0; s < stages; ++s) {
-    const int64_t row = row0 + s / chunks;
-    const int64_t c0 = (s % chunks) * kCC;
-    __syncthreads();  // the previous stage is done reading ls / rs
-    next.commit(&ls[0][0], &rs[0][0], tid);
-    __syncthreads();
-    if (s + 1 < stages)
-      next.fetch(left, right, feat_of(row0 + (s + 1) / chunks), plane, ((s + 1) % chunks) * kCC,
-                 cpg, x0, d0, W, tid);
+#pragma unroll
+  for (int p = 0; p < kStages - 1; ++p) {
+    issue(p);
+    cuda::cp_async_commit();
+  }
+  for (uint32_t s = 0; s < stages; ++s) {
+    cuda::cp_async_wait<kStages - 2>();  // this thread's copies of stage s have landed
+    __syncthreads();  // everyone's have, and everyone is done with stage s - 1's slot
+    issue(s + kStages - 1);  // into stage s - 1's slot
+    cuda::cp_async_commit();  // (an empty group past the end keeps the wait count right)
+
+    const scalar_t* ls = ring + (s % kStages) * kStageElems;
+    const scalar_t* rs = ls + kCC * kXT;
+    const int64_t c0 = int64_t(s - div_chunks.div(s) * chunks) * kCC;
     const int cn = static_cast<int>(cpg - c0 < kCC ? cpg - c0 : kCC);
+#pragma unroll 2
     for (int c = 0; c < cn; ++c) {
       acc l[kVec], w[kWin];
-      cuda::load4(&ls[c][kVec * tx], l);
+      cuda::load4(ls + c * kXT + kVec * tx, l);
 #pragma unroll
       for (int q = 0; q < kWin / kVec; ++q) {
         acc t[kVec];
-        cuda::load4(&rs[c][base + kVec * q], t);
+        cuda::load4(rs + c * kRW + base + kVec * q, t);
 #pragma unroll
         for (int j = 0; j < kVec; ++j) w[kVec * q + j] = t[j];
       }
@@ -147,27 +161,58 @@ __global__ void __launch_bounds__(kThreadsF, 2)
 #pragma unroll
         for (int j = 0; j < kVec; ++j) sum[i][j] += l[j] * w[kDPT + j - i];
     }
-    if (c0 + kCC < cpg) continue;  // more channel chunks of this row follow
+    if (c0 + kCC < cpg) continue;  // more channel chunks of this tile follow
 
-    // Last chunk of the row: write its disparities and start the next row from zero.
-    const int64_t y = row % H;
-    const int64_t bg = row / H;
-    const int64_t b = bg / G;
-    const int64_t g = bg % G;
+    // Last chunk of the tile: write its disparities and start the next tile from zero.
+    const Tile t = tile_of(s);
+    const int64_t x = t.x0 + kVec * tx;
 #pragma unroll
     for (int i = 0; i < kDPT; ++i) {
-      const int64_t d = d0 + kDPT * td + i;
+      const int64_t d = t.d0 + kDPT * td + i;
       if (x < W && d < D) {
         scalar_t v[kVec];
 #pragma unroll
         for (int j = 0; j < kVec; ++j)
           v[j] = x + j >= d ? static_cast<scalar_t>(sum[i][j] * scale) : scalar_t(0);
-        cuda::store4(out + (((b * out_channels + offset + g) * D + d) * H + y) * W + x, v, x, W);
+        cuda::store4(out + (((t.b * out_channels + offset + t.g) * D + d) * H + t.y) * W + x, v,
+                     x, W);
       }
 #pragma unroll
       for (int j = 0; j < kVec; ++j) sum[i][j] = acc(0);
     }
   }
+  cuda::cp_async_wait<0>();  // no copy may outlive the block
+}
+
+// Launches the forward for one element type and copy width on a grid of as many blocks
+// as fit on the GPU at once (fewer for small volumes).
+template <typename scalar_t, int kE>
+void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, int64_t max_disp,
+                    int64_t num_groups, int64_t channel_offset, cudaStream_t stream) {
+  using acc = acc_t<scalar_t>;
+  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
+  const int64_t xtiles = cuda::ceil_div(W, kXT), dtiles = cuda::ceil_div(max_disp, kDB);
+  const int64_t tiles = B * num_groups * H * xtiles * dtiles;
+  const int64_t cpg = C / num_groups;
+  const int64_t chunks = cuda::ceil_div(cpg, kCC);
+  TORCH_CHECK(tiles * chunks < (int64_t(1) << 31), "gwc_volume: B * num_groups * H * ceil(W / ",
+              kXT, ") * ceil(max_disp / ", kDB, ") * ceil(C / num_groups / ", kCC, ") = ",
+              tiles * chunks, " stages exceed the CUDA kernel's 32-bit stage index");
+  const size_t smem = forward_smem_bytes(sizeof(scalar_t));
+  auto kernel = gwc_forward_kernel<scalar_t, kE>;
+  if (smem > 48 * 1024)
+    C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
+                                        static_cast<int>(smem)));
+  int per_sm = 0, sms = 0;
+  C10_CUDA_CHECK(cudaOccupancyMaxActiveBlocksPerMultiprocessor(&per_sm, kernel, kThreadsF, smem));
+  C10_CUDA_CHECK(cudaDeviceGetAttribute(&sms, cudaDevAttrMultiProcessorCount, l.device().index()));
+  const int64_t blocks = std::min<int64_t>(tiles, int64_t(std::max(per_sm, 1)) * sms);
+  kernel<<<static_cast<unsigned>(blocks), dim3(kTX, kTD), smem, stream>>>(
+      l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), out.mutable_data_ptr<scalar_t>(),
+      C, H, W, max_disp, cpg, acc(1) / acc(cpg), out.size(1), channel_offset,
+      static_cast<uint32_t>(tiles), cuda::IntDivider(chunks), cuda::IntDivider(dtiles),
+      cuda::IntDivider(xtiles), cuda::IntDivider(H), cuda::IntDivider(num_groups));
+  C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 
 // ---------------------------------------------------------------------------------------
@@ -310,29 +355,21 @@ template <>
 void VolumeKernels<Backend::kCUDA>::gwc_volume_into(
     const at::Tensor& l, const at::Tensor& r, int64_t max_disp, int64_t num_groups,
     at::Tensor& out, int64_t channel_offset) {
-  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
-  if (B * H * W == 0) return;
-  const int64_t rows = B * num_groups * H;
-  TORCH_CHECK(rows <= INT32_MAX, "gwc_volume: B * num_groups * H = ", rows,
-              " exceeds the CUDA grid limit of 2^31 - 1");
-  const dim3 grid(static_cast<unsigned>(cuda::ceil_div(rows, kRowsF)),
-                  static_cast<unsigned>(cuda::ceil_div(W, kXT)),
-                  static_cast<unsigned>(cuda::ceil_div(max_disp, kDB)));
-  TORCH_CHECK(grid.y <= 65535 && grid.z <= 65535, "gwc_volume: W = ", W,
-              " or max_disp = ", max_disp, " exceeds the CUDA grid limit");
-  const dim3 block(kTX, kTD);
-  const int64_t cpg = C / num_groups;
-  const int64_t out_channels = out.size(1);
+  const int64_t W = l.size(3);
+  if (l.size(0) * l.size(2) * W == 0) return;
   c10::cuda::CUDAGuard guard(l.device());
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_cuda", [&] {
-        using acc = acc_t<scalar_t>;
-        gwc_forward_kernel<scalar_t><<<grid, block, 0, stream>>>(
-            l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-            out.mutable_data_ptr<scalar_t>(), C, H, W, max_disp, num_groups, cpg,
-            acc(1) / acc(cpg), out_channels, channel_offset, rows);
-        C10_CUDA_KERNEL_LAUNCH_CHECK();
+        // 16-byte copies need every staged row to start 16-byte aligned.
+        constexpr int kE = 16 / sizeof(scalar_t);
+        const bool wide = W % kE == 0 &&
+                          reinterpret_cast<uintptr_t>(l.const_data_ptr()) % 16 == 0 &&
+                          reinterpret_cast<uintptr_t>(r.const_data_ptr()) % 16 == 0;
+        if (wide)
+          launch_forward<scalar_t, kE>(l, r, out, max_disp, num_groups, channel_offset, stream);
+        else
+          launch_forward<scalar_t, 1>(l, r, out, max_disp, num_groups, channel_offset, stream);
       });
 }
 

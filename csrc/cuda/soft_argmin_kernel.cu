@@ -1,17 +1,19 @@
-// CUDA kernels of soft_argmin: one thread per pixel walks the disparity axis (consecutive
-// threads read consecutive pixels of a plane, so every load is coalesced).  The forward is
-// a single pass with the online soft-argmin of gwc_math.h; the backward reads the cost once
-// more, using the saved log-sum-exp and disparity.
+// CUDA kernels of soft_argmin: a thread walks the disparity axis for kP consecutive pixels
+// of a plane (consecutive threads take consecutive pixel groups, so every load is
+// coalesced).  With kP = 4 (planes of a multiple of 4 pixels, aligned cost) one vector load
+// brings the four pixels' costs of a plane, and the four independent softmax chains keep
+// the thread's loads and exponentials overlapping.  The forward is a single pass with the
+// online soft-argmin of gwc_math.h; the backward reads the cost once more, using the saved
+// log-sum-exp and disparity.
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
 #include <algorithm>
+#include <initializer_list>
 
-#include "../checks.h"
 #include "../gwc_math.h"
+#include "../soft_argmin_host.h"
 #include "cuda_utils.cuh"
 
 namespace gwc_ops {
@@ -21,31 +23,70 @@ using math::acc_t;
 
 constexpr int kThreads = 256;
 
+// kP values p[0..kP): one aligned vector load for kP = 4.
+template <int kP, typename T>
+__device__ __forceinline__ void load_group(const T* __restrict__ p, T (&v)[kP]) {
+  if constexpr (kP == 4) {
+    const cuda::Vec4<T> t = *reinterpret_cast<const cuda::Vec4<T>*>(p);
+#pragma unroll
+    for (int j = 0; j < kP; ++j) v[j] = t.v[j];
+  } else {
+#pragma unroll
+    for (int j = 0; j < kP; ++j) v[j] = p[j];
+  }
+}
+
+template <int kP, typename T>
+__device__ __forceinline__ void store_group(T* __restrict__ p, const T (&v)[kP]) {
+  if constexpr (kP == 4) {
+    cuda::Vec4<T> t;
+#pragma unroll
+    for (int j = 0; j < kP; ++j) t.v[j] = v[j];
+    *reinterpret_cast<cuda::Vec4<T>*>(p) = t;
+  } else {
+#pragma unroll
+    for (int j = 0; j < kP; ++j) p[j] = v[j];
+  }
+}
+
 // stats (nullable): [2, pixels], log-sum-exp then disparity, in acc_t<scalar_t>.
-template <typename scalar_t>
+template <typename scalar_t, int kP>
 __global__ void __launch_bounds__(kThreads)
     soft_argmin_forward_kernel(const scalar_t* __restrict__ cost, scalar_t* __restrict__ disp,
                                acc_t<scalar_t>* __restrict__ stats, int64_t pixels, int64_t D,
                                int64_t plane) {
   using acc = acc_t<scalar_t>;
-  for (int64_t p = int64_t(blockIdx.x) * kThreads + threadIdx.x; p < pixels;
-       p += int64_t(gridDim.x) * kThreads) {
+  for (int64_t p = (int64_t(blockIdx.x) * kThreads + threadIdx.x) * kP; p < pixels;
+       p += int64_t(gridDim.x) * kThreads * kP) {
     const int64_t b = p / plane;
     const scalar_t* c = cost + b * D * plane + (p - b * plane);
-    math::SoftArgminState<acc> s;
-    s.init();
+    math::SoftArgminState<acc> s[kP];
+#pragma unroll
+    for (int j = 0; j < kP; ++j) s[j].init();
 #pragma unroll 4
-    for (int64_t k = 0; k < D; ++k) s.push(acc(c[k * plane]), acc(k));
-    const acc d = s.disparity();
-    disp[p] = static_cast<scalar_t>(d);
+    for (int64_t k = 0; k < D; ++k) {
+      scalar_t v[kP];
+      load_group<kP>(c + k * plane, v);
+#pragma unroll
+      for (int j = 0; j < kP; ++j) s[j].push(acc(v[j]), acc(k));
+    }
+    scalar_t out[kP];
+    acc lse[kP], d[kP];
+#pragma unroll
+    for (int j = 0; j < kP; ++j) {
+      d[j] = s[j].disparity();
+      lse[j] = s[j].logsumexp();
+      out[j] = static_cast<scalar_t>(d[j]);
+    }
+    store_group<kP>(disp + p, out);
     if (stats != nullptr) {
-      stats[p] = s.logsumexp();
-      stats[pixels + p] = d;
+      store_group<kP>(stats + p, lse);
+      store_group<kP>(stats + pixels + p, d);
     }
   }
 }
 
-template <typename scalar_t>
+template <typename scalar_t, int kP>
 __global__ void __launch_bounds__(kThreads)
     soft_argmin_backward_kernel(const scalar_t* __restrict__ grad,
                                 const scalar_t* __restrict__ cost,
@@ -53,92 +94,94 @@ __global__ void __launch_bounds__(kThreads)
                                 scalar_t* __restrict__ grad_cost, int64_t pixels, int64_t D,
                                 int64_t plane) {
   using acc = acc_t<scalar_t>;
-  for (int64_t p = int64_t(blockIdx.x) * kThreads + threadIdx.x; p < pixels;
-       p += int64_t(gridDim.x) * kThreads) {
+  for (int64_t p = (int64_t(blockIdx.x) * kThreads + threadIdx.x) * kP; p < pixels;
+       p += int64_t(gridDim.x) * kThreads * kP) {
     const int64_t b = p / plane;
     const int64_t offset = b * D * plane + (p - b * plane);
-    const acc g = acc(grad[p]);
-    const acc lse = stats[p];
-    const acc d = stats[pixels + p];
+    scalar_t gv[kP];
+    acc lse[kP], d[kP];
+    load_group<kP>(grad + p, gv);
+    load_group<kP>(stats + p, lse);
+    load_group<kP>(stats + pixels + p, d);
 #pragma unroll 4
     for (int64_t k = 0; k < D; ++k) {
       const int64_t i = offset + k * plane;
-      grad_cost[i] = static_cast<scalar_t>(math::soft_argmin_grad(g, acc(cost[i]), lse, d, acc(k)));
+      scalar_t v[kP];
+      load_group<kP>(cost + i, v);
+#pragma unroll
+      for (int j = 0; j < kP; ++j)
+        v[j] = static_cast<scalar_t>(
+            math::soft_argmin_grad(acc(gv[j]), acc(v[j]), lse[j], d[j], acc(k)));
+      store_group<kP>(grad_cost + i, v);
     }
   }
 }
 
-void check_cuda(const char* op, const at::Tensor& t) {
-  TORCH_CHECK(t.is_cuda(), op, ": expected CUDA tensors, got ", t.device());
+// Four pixels per thread when every plane starts 4-element aligned in all the tensors.
+bool four_wide(int64_t plane, std::initializer_list<const void*> ptrs, size_t elem) {
+  if (plane % 4 != 0) return false;
+  for (const void* q : ptrs)
+    if (reinterpret_cast<uintptr_t>(q) % (4 * elem) != 0) return false;
+  return true;
 }
 
-unsigned pixel_blocks(int64_t pixels) {
+unsigned pixel_blocks(int64_t threads) {
   // Grid-stride loops cover any remainder: cap the grid well inside its limit.
-  return static_cast<unsigned>(std::min<int64_t>(cuda::ceil_div(pixels, kThreads), 1 << 20));
-}
-
-std::tuple<at::Tensor, at::Tensor> forward(const at::Tensor& cost, bool with_stats) {
-  checks::check_cost("soft_argmin", cost);
-  check_cuda("soft_argmin", cost);
-  c10::cuda::CUDAGuard guard(cost.device());
-  const auto c = cost.contiguous();
-  const int64_t B = c.size(0), D = c.size(1), H = c.size(2), W = c.size(3);
-  auto disp = at::empty({B, H, W}, c.options());
-  auto stats = with_stats ? at::empty({2, B, H, W}, c.options().dtype(
-                                                     checks::soft_argmin_stats_dtype(
-                                                         c.scalar_type())))
-                          : at::Tensor();
-  if (disp.numel() == 0) return {disp, stats};
-  const int64_t pixels = B * H * W;
-  auto stream = c10::cuda::getCurrentCUDAStream();
-  AT_DISPATCH_FLOATING_TYPES_AND2(
-      at::kHalf, at::kBFloat16, c.scalar_type(), "soft_argmin_cuda", [&] {
-        soft_argmin_forward_kernel<scalar_t><<<pixel_blocks(pixels), kThreads, 0, stream>>>(
-            c.const_data_ptr<scalar_t>(), disp.mutable_data_ptr<scalar_t>(),
-            with_stats ? stats.mutable_data_ptr<acc_t<scalar_t>>() : nullptr, pixels, D, H * W);
-        C10_CUDA_KERNEL_LAUNCH_CHECK();
-      });
-  return {disp, stats};
-}
-
-at::Tensor soft_argmin_cuda(const at::Tensor& cost) {
-  return std::get<0>(forward(cost, /*with_stats=*/false));
-}
-
-std::tuple<at::Tensor, at::Tensor> soft_argmin_forward_cuda(const at::Tensor& cost) {
-  return forward(cost, /*with_stats=*/true);
-}
-
-at::Tensor soft_argmin_backward_cuda(const at::Tensor& grad, const at::Tensor& cost,
-                                     const at::Tensor& stats) {
-  checks::check_soft_argmin_backward(grad, cost, stats);
-  check_cuda("soft_argmin_backward", cost);
-  c10::cuda::CUDAGuard guard(cost.device());
-  const auto g = grad.contiguous();
-  const auto c = cost.contiguous();
-  const auto st = stats.contiguous();
-  const int64_t B = c.size(0), D = c.size(1), H = c.size(2), W = c.size(3);
-  auto grad_cost = at::empty_like(c);
-  if (grad_cost.numel() == 0) return grad_cost;
-  const int64_t pixels = B * H * W;
-  auto stream = c10::cuda::getCurrentCUDAStream();
-  AT_DISPATCH_FLOATING_TYPES_AND2(
-      at::kHalf, at::kBFloat16, c.scalar_type(), "soft_argmin_backward_cuda", [&] {
-        soft_argmin_backward_kernel<scalar_t><<<pixel_blocks(pixels), kThreads, 0, stream>>>(
-            g.const_data_ptr<scalar_t>(), c.const_data_ptr<scalar_t>(),
-            st.const_data_ptr<acc_t<scalar_t>>(), grad_cost.mutable_data_ptr<scalar_t>(),
-            pixels, D, H * W);
-        C10_CUDA_KERNEL_LAUNCH_CHECK();
-      });
-  return grad_cost;
+  return static_cast<unsigned>(std::min<int64_t>(cuda::ceil_div(threads, kThreads), 1 << 20));
 }
 
 }  // namespace
 
+template <>
+void SoftArgminKernels<Backend::kCUDA>::forward(const at::Tensor& cost, at::Tensor& disp,
+                                                at::Tensor& stats) {
+  const int64_t B = cost.size(0), D = cost.size(1), H = cost.size(2), W = cost.size(3);
+  const int64_t pixels = B * H * W;
+  c10::cuda::CUDAGuard guard(cost.device());
+  auto stream = c10::cuda::getCurrentCUDAStream();
+  AT_DISPATCH_FLOATING_TYPES_AND2(
+      at::kHalf, at::kBFloat16, cost.scalar_type(), "soft_argmin_cuda", [&] {
+        using acc = acc_t<scalar_t>;
+        const scalar_t* c = cost.const_data_ptr<scalar_t>();
+        scalar_t* d = disp.mutable_data_ptr<scalar_t>();
+        acc* st = stats.defined() ? stats.mutable_data_ptr<acc>() : nullptr;
+        if (four_wide(H * W, {c, d}, sizeof(scalar_t)) &&
+            (st == nullptr || four_wide(H * W, {st}, sizeof(acc))))
+          soft_argmin_forward_kernel<scalar_t, 4>
+              <<<pixel_blocks(pixels / 4), kThreads, 0, stream>>>(c, d, st, pixels, D, H * W);
+        else
+          soft_argmin_forward_kernel<scalar_t, 1>
+              <<<pixel_blocks(pixels), kThreads, 0, stream>>>(c, d, st, pixels, D, H * W);
+        C10_CUDA_KERNEL_LAUNCH_CHECK();
+      });
+}
+
+template <>
+void SoftArgminKernels<Backend::kCUDA>::backward(const at::Tensor& grad, const at::Tensor& cost,
+                                                 const at::Tensor& stats, at::Tensor& grad_cost) {
+  const int64_t B = cost.size(0), D = cost.size(1), H = cost.size(2), W = cost.size(3);
+  const int64_t pixels = B * H * W;
+  c10::cuda::CUDAGuard guard(cost.device());
+  auto stream = c10::cuda::getCurrentCUDAStream();
+  AT_DISPATCH_FLOATING_TYPES_AND2(
+      at::kHalf, at::kBFloat16, cost.scalar_type(), "soft_argmin_backward_cuda", [&] {
+        using acc = acc_t<scalar_t>;
+        const scalar_t* g = grad.const_data_ptr<scalar_t>();
+        const scalar_t* c = cost.const_data_ptr<scalar_t>();
+        const acc* st = stats.const_data_ptr<acc>();
+        scalar_t* gc = grad_cost.mutable_data_ptr<scalar_t>();
+        if (four_wide(H * W, {g, c, gc}, sizeof(scalar_t)) && four_wide(H * W, {st}, sizeof(acc)))
+          soft_argmin_backward_kernel<scalar_t, 4>
+              <<<pixel_blocks(pixels / 4), kThreads, 0, stream>>>(g, c, st, gc, pixels, D, H * W);
+        else
+          soft_argmin_backward_kernel<scalar_t, 1>
+              <<<pixel_blocks(pixels), kThreads, 0, stream>>>(g, c, st, gc, pixels, D, H * W);
+        C10_CUDA_KERNEL_LAUNCH_CHECK();
+      });
+}
+
 TORCH_LIBRARY_IMPL(gwc_ops, CUDA, m) {
-  m.impl("soft_argmin", TORCH_FN(soft_argmin_cuda));
-  m.impl("_soft_argmin_forward", TORCH_FN(soft_argmin_forward_cuda));
-  m.impl("_soft_argmin_backward", TORCH_FN(soft_argmin_backward_cuda));
+  register_soft_argmin<Backend::kCUDA>(m);
 }
 
 }  // namespace gwc_ops

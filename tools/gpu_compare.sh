@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# Kernel-variant session on the device machine: builds this tree, the same tree with
+# $VARIANT_FLAGS (default: the forward's register budget for 3 blocks per SM) and, if
+# baseline.tar (a `git archive --prefix=base/` of an earlier commit) lies in the root, that
+# commit; runs the CUDA tests on this tree; times the fused ops of all three builds in the
+# same run; then the model benchmark (MODEL=1) or Nsight Compute on this tree's kernels
+# (NCU=1).  Logs under $OUT (at most 8 files come back from the device).
+set -uo pipefail
+OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
+export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
+ROOT=$PWD
+nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv,noheader | tee "$OUT/gpu.txt"
+echo "=== builds $(date +%T)"
+VARIANT_FLAGS=${VARIANT_FLAGS:--DGWC_FWD_BLOCKS_PER_SM=3}
+rm -rf /tmp/variant /tmp/base && mkdir -p /tmp/variant
+tar --exclude=./baseline.tar --exclude=./.git -cf - . | tar -xf - -C /tmp/variant
+build() {
+  (cd "$1" && MAX_JOBS=$2 NVCC_APPEND_FLAGS="$3" timeout 400 python setup.py build_ext --inplace > "/tmp/build_$4.log" 2>&1 \
+    && echo "built $4" || { echo "BUILD FAILED $4"; grep -E "error|Error" "/tmp/build_$4.log" | head -20; })
+}
+build "$ROOT" 8 "" main &
+build /tmp/variant 4 "$VARIANT_FLAGS" variant &
+if [ -f baseline.tar ]; then tar -xf baseline.tar -C /tmp && build /tmp/base 4 "" base & fi
+wait
+echo "=== test $(date +%T)"
+PYTHONPATH=$ROOT timeout 300 python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
+  -p no:cacheprovider --maxfail=30 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -4
+PYTHONPATH=$ROOT timeout 200 python -m pytest -q tests/test_model.py -k cuda -p no:cacheprovider 2>&1 | tail -2
+echo "=== bench $(date +%T)"
+for v in main variant base; do
+  dir=$ROOT; [ $v = variant ] && dir=/tmp/variant; [ $v = base ] && dir=/tmp/base
+  ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || { echo "no build for $v"; continue; }
+  ops=gwc_volume,concat_volume,soft_argmin,cost_volume; [ $v = variant ] && ops=gwc_volume,cost_volume
+  (cd "$dir" && PYTHONPATH=$dir timeout 200 python "$ROOT/bench/bench_ops.py" --device cuda --no-compile --no-reference \
+     --reps 30 --ops $ops --out "/tmp/res_$v" > "$OUT/bench_$v.log" 2>&1)
+  echo "--- $v"; grep -E "fused|separate" "$OUT/bench_$v.log" | grep -v "^|" | awk '{printf "%s %s %s %s %s %s %s\n", $1, $6, $7, $8, $9, $10, $12}' 
+done
+cp /tmp/res_main/*.csv "$OUT/" 2>/dev/null
+if [ "${MODEL:-0}" = 1 ]; then
+  echo "=== model $(date +%T)"
+  PYTHONPATH=$ROOT timeout 300 python bench/bench_model.py --reps 10 --warmup 3 --out-dir /tmp/model > "$OUT/bench_model.log" 2>&1
+  tail -25 "$OUT/bench_model.log"; cp /tmp/model/*.json "$OUT/" 2>/dev/null
+fi
+if [ "${NCU:-0}" = 1 ]; then
+  echo "=== ncu $(date +%T)"
+  NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+  PYTHONPATH=$ROOT timeout 200 "$NCU_BIN" --clock-control none -k regex:"gwc_|concat_|soft_argmin_" \
+    --section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats \
+    --section MemoryWorkloadAnalysis python tools/ncu_ops.py > "$OUT/ncu.txt" 2>&1
+  grep -E "  [a-z_:]*(gwc_|concat_|soft_argmin_)|Duration|DRAM Throughput|Achieved Occupancy|Registers Per|Warp Cycles Per Issued" \
+    "$OUT/ncu.txt" | cut -c1-110 | head -70
+fi
+echo "=== done $(date +%T)"
