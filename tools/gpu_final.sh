@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The device session of record: build this tree (and, with VARIANT=1, in parallel a variant
-# with $VARIANT_FLAGS), run the CUDA tests, then bench_ops.py with the reference loop and
-# torch.compile(reference) at every GPU shape for the three core ops (cost_volume and the
-# fused head compile at the first shape only: their references compile for minutes), then
-# (VARIANT=1) the variant's fused gwc_volume timings.  bench_ops writes its rows to $OUT as they are
-# measured, so a run cut short at the device's 10-minute limit returns what it measured.
+# with $VARIANT_FLAGS), run the CUDA tests, then bench_ops.py: the three core ops with the
+# reference loop and torch.compile(reference) at every GPU shape (COMPILE_FIRST_ONLY=all:
+# at the first shape only), then cost_volume and the fused head; then (VARIANT=1) the
+# variant's fused gwc_volume timings.  bench_ops writes its rows as they are measured, so a
+# run cut short at its time budget (BUDGET_S) returns what it measured.
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
@@ -25,10 +25,21 @@ PYTHONPATH=$ROOT timeout 200 python -m pytest -q tests/test_ops.py tests/test_co
   -p no:cacheprovider 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -3
 PYTHONPATH=$ROOT timeout 120 python -m pytest -q tests/test_model.py -k cuda -p no:cacheprovider 2>&1 | tail -2
 echo "=== bench $(date +%T)"
-left=$(( ${BUDGET_S:-570} - (SECONDS - START) - (VARIANT == 1 ? 40 : 5) ))
+# The three core ops first (with the reference loop and torch.compile(reference)), then
+# cost_volume and the fused head (without compile unless HEAD_COMPILE=1), each into its own
+# folder of $OUT.
+left=$(( ${BUDGET_S:-570} - (SECONDS - START) - (VARIANT == 1 ? 40 : 5) - 60 ))
+left=$(( left < 10 ? 10 : left ))  # (timeout 0 would mean no limit)
+first=(); [ -n "${COMPILE_FIRST_ONLY:-}" ] && first=(--compile-first-shape-only "$COMPILE_FIRST_ONLY")
 PYTHONPATH=$ROOT timeout $left python bench/bench_ops.py --device cuda --reps 20 \
-  --compile-first-shape-only cost_volume,upsample_soft_argmin --out "$OUT" > "$OUT/bench_ops.log" 2>&1
-grep "^|" "$OUT/bench_ops.log" || grep -E "fused" "$OUT/bench_ops.log" | tail -40
+  --ops gwc_volume,concat_volume,soft_argmin "${first[@]}" --out "$OUT/core" > "$OUT/bench_core.log" 2>&1
+grep "^|" "$OUT/bench_core.log" || grep -E "fused" "$OUT/bench_core.log" | tail -40
+left=$(( ${BUDGET_S:-570} - (SECONDS - START) - (VARIANT == 1 ? 40 : 5) ))
+left=$(( left < 10 ? 10 : left ))
+head=(--no-compile); [ "${HEAD_COMPILE:-0}" = 1 ] && head=(--compile-first-shape-only)
+PYTHONPATH=$ROOT timeout $left python bench/bench_ops.py --device cuda --reps 20 \
+  --ops cost_volume,upsample_soft_argmin "${head[@]}" --out "$OUT/head" > "$OUT/bench_head.log" 2>&1
+grep "^|" "$OUT/bench_head.log" || grep -E "fused" "$OUT/bench_head.log" | tail -20
 if [ "$VARIANT" = 1 ]; then
   echo "=== variant $(date +%T)"
   (cd /tmp/variant && PYTHONPATH=/tmp/variant timeout 35 python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
