@@ -30,9 +30,7 @@ constexpr int kUnroll = 2;  // vectors per lane loaded before the first store
 template <typename T>
 __device__ __forceinline__ void load4_masked(const T* p, const bool (&valid)[kVec], T (&v)[kVec]) {
   if (valid[0] && valid[kVec - 1] && reinterpret_cast<uintptr_t>(p) % sizeof(cuda::Vec4<T>) == 0) {
-    const cuda::Vec4<T> t = *reinterpret_cast<const cuda::Vec4<T>*>(p);
-#pragma unroll
-    for (int j = 0; j < kVec; ++j) v[j] = t.v[j];
+    cuda::load4(p, v);
   } else {
 #pragma unroll
     for (int j = 0; j < kVec; ++j) v[j] = valid[j] ? p[j] : T(0);

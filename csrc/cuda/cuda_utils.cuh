@@ -30,7 +30,6 @@ struct IntDivider {
   __device__ __forceinline__ uint32_t div(uint32_t n) const {
     return (__umulhi(n, multiplier) + n) >> shift;
   }
-  __device__ __forceinline__ uint32_t mod(uint32_t n) const { return n - div(n) * divisor; }
 };
 
 // Four consecutive elements, aligned so that one 16-byte (8 for half types) store writes them.
@@ -39,15 +38,21 @@ struct alignas(4 * sizeof(T)) Vec4 {
   T v[4];
 };
 
+// Stores vals[0..4) at p[0..4) with one vector store; p is aligned for Vec4<T>.
+template <typename T>
+__device__ __forceinline__ void store4_aligned(T* p, const T (&vals)[4]) {
+  Vec4<T> v;
+#pragma unroll
+  for (int j = 0; j < 4; ++j) v.v[j] = vals[j];
+  *reinterpret_cast<Vec4<T>*>(p) = v;
+}
+
 // Stores vals[0..4) at p[0..4) for the elements with x + j < width; one vector store when
 // all four are in the row and p is aligned for it.
 template <typename T>
 __device__ __forceinline__ void store4(T* p, const T (&vals)[4], int64_t x, int64_t width) {
   if (x + 3 < width && (reinterpret_cast<uintptr_t>(p) % sizeof(Vec4<T>)) == 0) {
-    Vec4<T> v;
-#pragma unroll
-    for (int j = 0; j < 4; ++j) v.v[j] = vals[j];
-    *reinterpret_cast<Vec4<T>*>(p) = v;
+    store4_aligned(p, vals);
   } else {
 #pragma unroll
     for (int j = 0; j < 4; ++j)
@@ -55,7 +60,7 @@ __device__ __forceinline__ void store4(T* p, const T (&vals)[4], int64_t x, int6
   }
 }
 
-// Four consecutive shared-memory values starting at a 4-aligned index, converted to A.
+// Four consecutive values at p (shared or global), aligned for Vec4<T>, converted to A.
 template <typename T, typename A>
 __device__ __forceinline__ void load4(const T* p, A (&out)[4]) {
   const Vec4<T> v = *reinterpret_cast<const Vec4<T>*>(p);

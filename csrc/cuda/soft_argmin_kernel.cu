@@ -23,13 +23,11 @@ using math::acc_t;
 
 constexpr int kThreads = 256;
 
-// kP values p[0..kP): one aligned vector load for kP = 4.
+// kP values p[0..kP): one aligned vector load (store) for kP = 4.
 template <int kP, typename T>
 __device__ __forceinline__ void load_group(const T* __restrict__ p, T (&v)[kP]) {
   if constexpr (kP == 4) {
-    const cuda::Vec4<T> t = *reinterpret_cast<const cuda::Vec4<T>*>(p);
-#pragma unroll
-    for (int j = 0; j < kP; ++j) v[j] = t.v[j];
+    cuda::load4(p, v);
   } else {
 #pragma unroll
     for (int j = 0; j < kP; ++j) v[j] = p[j];
@@ -39,10 +37,7 @@ __device__ __forceinline__ void load_group(const T* __restrict__ p, T (&v)[kP]) 
 template <int kP, typename T>
 __device__ __forceinline__ void store_group(T* __restrict__ p, const T (&v)[kP]) {
   if constexpr (kP == 4) {
-    cuda::Vec4<T> t;
-#pragma unroll
-    for (int j = 0; j < kP; ++j) t.v[j] = v[j];
-    *reinterpret_cast<cuda::Vec4<T>*>(p) = t;
+    cuda::store4_aligned(p, v);
   } else {
 #pragma unroll
     for (int j = 0; j < kP; ++j) p[j] = v[j];
