@@ -3,8 +3,8 @@
 # $VARIANT_FLAGS (default: the forward's register budget for 3 blocks per SM) and, if
 # baseline.tar (a `git archive --prefix=base/` of an earlier commit) lies in the root, that
 # commit; runs the CUDA tests on this tree; times the fused ops of all three builds in the
-# same run; then the model benchmark (MODEL=1) or Nsight Compute on this tree's kernels
-# (NCU=1).  Logs under $OUT (at most 8 files come back from the device).
+# same run (REF=1: this tree's beside the reference loop too); then (PROFILE=1) tools/profile_steps.py on this tree and the baseline, the model
+# benchmark (MODEL=1) or Nsight Compute on this tree's kernels (NCU=1).  Logs under $OUT (at most 8 files come back from the device).
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
@@ -31,11 +31,22 @@ for v in main variant base; do
   dir=$ROOT; [ $v = variant ] && dir=/tmp/variant; [ $v = base ] && dir=/tmp/base
   ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || { echo "no build for $v"; continue; }
   ops=gwc_volume,concat_volume,soft_argmin,cost_volume; [ $v = variant ] && ops=gwc_volume,cost_volume
-  (cd "$dir" && PYTHONPATH=$dir timeout 200 python "$ROOT/bench/bench_ops.py" --device cuda --no-compile --no-reference \
+  ref=--no-reference; [ $v = main ] && [ "${REF:-0}" = 1 ] && ref=
+  (cd "$dir" && PYTHONPATH=$dir timeout 200 python "$ROOT/bench/bench_ops.py" --device cuda --no-compile $ref \
      --reps 30 --ops $ops --out "/tmp/res_$v" > "$OUT/bench_$v.log" 2>&1)
   echo "--- $v"; grep -E "fused|separate" "$OUT/bench_$v.log" | grep -v "^|" | awk '{printf "%s %s %s %s %s %s %s\n", $1, $6, $7, $8, $9, $10, $12}' 
 done
 cp /tmp/res_main/*.csv "$OUT/" 2>/dev/null
+if [ "${PROFILE:-0}" = 1 ]; then
+  echo "=== profile $(date +%T)"
+  for v in main base; do
+    dir=$ROOT; [ $v = base ] && dir=/tmp/base
+    ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
+    echo "--- $v" >> "$OUT/profile.txt"
+    (cd "$dir" && PYTHONPATH=$dir timeout 90 python "$ROOT/tools/profile_steps.py" >> "$OUT/profile.txt" 2>&1)
+  done
+  grep -E "^---|us, fwd|^fill" "$OUT/profile.txt"
+fi
 if [ "${MODEL:-0}" = 1 ]; then
   echo "=== model $(date +%T)"
   PYTHONPATH=$ROOT timeout 300 python bench/bench_model.py --reps 10 --warmup 3 --out-dir /tmp/model > "$OUT/bench_model.log" 2>&1

@@ -3,7 +3,8 @@
 # with $VARIANT_FLAGS), run the CUDA tests, then bench_ops.py: the three core ops with the
 # reference loop and torch.compile(reference) at every GPU shape (COMPILE_FIRST_ONLY=all:
 # at the first shape only), then cost_volume and the fused head; then (VARIANT=1) the
-# variant's fused gwc_volume timings.  bench_ops writes its rows as they are measured, so a
+# variant's fused gwc_volume timings.  SKIP_TESTS=1 leaves the tests out (a run that only
+# times).  bench_ops writes its rows as they are measured, so a
 # run cut short at its time budget (BUDGET_S) returns what it measured.
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
@@ -20,10 +21,12 @@ if [ "$VARIANT" = 1 ]; then
 fi
 MAX_JOBS=$([ "$VARIANT" = 1 ] && echo 11 || echo 16) timeout 400 python setup.py build_ext --inplace > /tmp/build.log 2>&1 || { grep -E "error" /tmp/build.log | head -30; exit 1; }
 wait
-echo "=== test $(date +%T)"
-PYTHONPATH=$ROOT timeout 200 python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
-  -p no:cacheprovider 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -3
-PYTHONPATH=$ROOT timeout 120 python -m pytest -q tests/test_model.py -k cuda -p no:cacheprovider 2>&1 | tail -2
+if [ "${SKIP_TESTS:-0}" != 1 ]; then
+  echo "=== test $(date +%T)"
+  PYTHONPATH=$ROOT timeout 200 python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
+    -p no:cacheprovider 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -3
+  PYTHONPATH=$ROOT timeout 120 python -m pytest -q tests/test_model.py -k cuda -p no:cacheprovider 2>&1 | tail -2
+fi
 echo "=== bench $(date +%T)"
 # The three core ops first (with the reference loop and torch.compile(reference)), then
 # cost_volume and the fused head (without compile unless HEAD_COMPILE=1), each into its own
