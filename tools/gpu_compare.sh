@@ -3,8 +3,10 @@
 # $VARIANT_FLAGS (default: the forward's register budget for 3 blocks per SM) and, if
 # baseline.tar (a `git archive --prefix=base/` of an earlier commit) lies in the root, that
 # commit; runs the CUDA tests on this tree; times the fused ops of all three builds in the
-# same run (REF=1: this tree's beside the reference loop too); then (PROFILE=1) tools/profile_steps.py on this tree and the baseline, the model
-# benchmark (MODEL=1) or Nsight Compute on this tree's kernels (NCU=1).  Logs under $OUT (at most 8 files come back from the device).
+# same run (REF=1: this tree's beside the reference loop too); then tools/profile_steps.py
+# on this tree and the baseline (PROFILE=1), the model benchmark (MODEL=1) or Nsight
+# Compute on this tree's kernels (NCU=1).  Logs under $OUT (at most 8 files come back from
+# the device).
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}

@@ -4,8 +4,8 @@
 # reference loop and torch.compile(reference) at every GPU shape (COMPILE_FIRST_ONLY=all:
 # at the first shape only), then cost_volume and the fused head; then (VARIANT=1) the
 # variant's fused gwc_volume timings.  SKIP_TESTS=1 leaves the tests out (a run that only
-# times).  bench_ops writes its rows as they are measured, so a
-# run cut short at its time budget (BUDGET_S) returns what it measured.
+# times).  bench_ops writes its rows as they are measured, so a run cut short at its time
+# budget (BUDGET_S) returns what it measured.
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}

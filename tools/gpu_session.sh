@@ -21,7 +21,8 @@ fi
 MAX_JOBS=12 timeout 400 python setup.py build_ext --inplace > /tmp/build.log 2>&1 \
   || { grep -E "error" /tmp/build.log | head -30; exit 1; }
 echo "=== test $(date +%T)"
-PYTHONPATH=$ROOT timeout $(( $(left 40) < 220 ? $(left 40) : 220 )) python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
+t=$(left 40)
+PYTHONPATH=$ROOT timeout $(( t < 220 ? t : 220 )) python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
   -p no:cacheprovider --maxfail=30 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -4
 echo "=== bench $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left 150) python bench/bench_ops.py --device cuda --no-compile --no-reference --reps 30 \

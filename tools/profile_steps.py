@@ -9,12 +9,16 @@ sum points at gaps (host work, synchronisation); an unexpected kernel, at extra 
 from __future__ import annotations
 
 import argparse
-import statistics
+import sys
+from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile
 
 import gwc_ops
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from bench_ops import median_time  # noqa: E402  (bench/ is a folder of scripts)
 
 B, C, H, W, D, G, CC = 1, 320, 128, 240, 48, 40, 12  # Scene Flow test shape
 
@@ -46,20 +50,9 @@ def cases():
     }
 
 
-def event_median(fn, reps=30, warmup=5) -> float:
-    """Median microseconds of fn() between two CUDA events."""
-    for _ in range(warmup):
-        fn()
-    torch.cuda.synchronize()
-    times = []
-    for _ in range(reps):
-        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        start.record()
-        fn()
-        end.record()
-        end.synchronize()
-        times.append(start.elapsed_time(end) * 1e3)
-    return statistics.median(times)
+def event_median(fn) -> float:
+    """Median microseconds of fn(), timed as bench_ops.py times it (CUDA events)."""
+    return median_time(fn, "cuda", reps=30, warmup=5) * 1e6
 
 
 def write_bandwidth() -> None:
