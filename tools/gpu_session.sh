@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # One device call that does what a kernel change needs, most important first, each step
 # bounded so that a call cut short at its budget (BUDGET_S) still returns the earlier ones:
-# build this tree (and, if baseline.tar, a `git archive --prefix=base/` of an earlier commit,
-# lies in the root, that commit too); the CUDA tests; bench_ops.py on this tree's fused ops
-# at every GPU shape; the baseline's fused ops; the reference loop and torch.compile of it
-# (float32, the first shape); tools/profile_steps.py.  Results: logs and the
-# bench JSONs under $OUT.  For a short budget: TEST_K (a pytest -k expression), TEST_CAP
-# (seconds for the tests, default 220), OPS and SHAPES (bench_ops.py lists).
+# build this tree, and the baseline too where baseline.tar (a `git archive --prefix=base/`
+# of an earlier commit) lies in the root; the CUDA tests; bench_ops.py on this tree's fused
+# ops at every GPU shape; the baseline's fused ops; the reference loop and torch.compile of
+# it (float32, Scene Flow); tools/profile_steps.py.  Results: logs and the bench JSONs under
+# $OUT.  For a short budget: TEST_K (a pytest -k expression), TEST_CAP (seconds for the
+# tests, default 220), OPS and SHAPES (bench_ops.py lists).
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
