@@ -1,28 +1,19 @@
 #!/usr/bin/env bash
 # Kernel-variant session on the device machine: builds this tree, the same tree with
 # $VARIANT_FLAGS (default: the forward's register budget for 3 blocks per SM) and, if
-# baseline.tar (a `git archive --prefix=base/` of an earlier commit) lies in the root, that
-# commit; runs the CUDA tests on this tree; times the fused ops of all three builds in the
-# same run (REF=1: this tree's beside the reference loop too); then tools/profile_steps.py
-# on this tree and the baseline (PROFILE=1), the model benchmark (MODEL=1) or Nsight
-# Compute on this tree's kernels (NCU=1).  Logs under $OUT (at most 8 files come back from
-# the device).
-set -uo pipefail
-OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
-export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
-ROOT=$PWD
-nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv,noheader | tee "$OUT/gpu.txt"
+# baseline.tar lies in the root, that commit; runs the CUDA tests on this tree; times the
+# fused ops of all three builds in the same run (REF=1: this tree's beside the reference
+# loop too); then tools/profile_steps.py on this tree and the baseline (PROFILE=1), the
+# model benchmark (MODEL=1) or Nsight Compute on this tree's kernels (NCU=1).  Logs under
+# $OUT (at most 8 files come back from the device).
+source "$(dirname "$0")/gpu_common.sh"
 echo "=== builds $(date +%T)"
 VARIANT_FLAGS=${VARIANT_FLAGS:--DGWC_FWD_BLOCKS_PER_SM=3}
-rm -rf /tmp/variant /tmp/base && mkdir -p /tmp/variant
+rm -rf /tmp/variant && mkdir -p /tmp/variant
 tar --exclude=./baseline.tar --exclude=./.git -cf - . | tar -xf - -C /tmp/variant
-build() {
-  (cd "$1" && MAX_JOBS=$2 NVCC_APPEND_FLAGS="$3" timeout 400 python setup.py build_ext --inplace > "/tmp/build_$4.log" 2>&1 \
-    && echo "built $4" || { echo "BUILD FAILED $4"; grep -E "error|Error" "/tmp/build_$4.log" | head -20; })
-}
-build "$ROOT" 8 "" main &
-build /tmp/variant 4 "$VARIANT_FLAGS" variant &
-if [ -f baseline.tar ]; then tar -xf baseline.tar -C /tmp && build /tmp/base 4 "" base & fi
+build "$ROOT" 8 main &
+build /tmp/variant 4 variant "$VARIANT_FLAGS" &
+unpack_baseline && build /tmp/base 4 base &
 wait
 echo "=== test $(date +%T)"
 PYTHONPATH=$ROOT timeout 300 python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
@@ -36,7 +27,7 @@ for v in main variant base; do
   ref=--no-reference; [ $v = main ] && [ "${REF:-0}" = 1 ] && ref=
   (cd "$dir" && PYTHONPATH=$dir timeout 200 python "$ROOT/bench/bench_ops.py" --device cuda --no-compile $ref \
      --reps 30 --ops $ops --out "/tmp/res_$v" > "$OUT/bench_$v.log" 2>&1)
-  echo "--- $v"; grep -E "fused|separate" "$OUT/bench_$v.log" | grep -v "^|" | awk '{printf "%s %s %s %s %s %s %s\n", $1, $6, $7, $8, $9, $10, $12}' 
+  echo "--- $v"; fused_rows "$OUT/bench_$v.log" "fused|separate"
 done
 cp /tmp/res_main/*.csv "$OUT/" 2>/dev/null
 if [ "${PROFILE:-0}" = 1 ]; then

@@ -1,0 +1,28 @@
+# Sourced by the tools/gpu_*.sh device scripts, which all begin the same way.  Sets OUT (the
+# folder whose files come back from the device, at most 8 of them), ROOT, the build
+# environment and BUDGET (BUDGET_S: the seconds the call may use, default 570), writes the
+# GPU's name to $OUT/gpu.txt, and defines:
+#   left [RESERVE]                 seconds of the budget left, less RESERVE, never under 10
+#                                  (a `timeout 0` would mean no limit)
+#   build DIR JOBS NAME [FLAGS]    the extension built in place in DIR, nvcc given FLAGS;
+#                                  log /tmp/build_NAME.log; fails with its first errors
+#   unpack_baseline                baseline.tar (a `git archive --prefix=base/` of an earlier
+#                                  commit), if it lies in the root, unpacked to /tmp/base
+#   fused_rows LOG [WHICH]         the rows of a bench_ops.py log whose impl matches WHICH
+#                                  (default: fused), cut to shape, op, dtype, impl, pass,
+#                                  ms and % of floor
+set -uo pipefail
+OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
+export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
+ROOT=$PWD START=$SECONDS BUDGET=${BUDGET_S:-570}
+left() { local l=$(( BUDGET - (SECONDS - START) - ${1:-0} )); echo $(( l < 10 ? 10 : l )); }
+build() {
+  (cd "$1" && MAX_JOBS=$2 NVCC_APPEND_FLAGS="${4:-}" timeout 400 python setup.py build_ext --inplace \
+     > "/tmp/build_$3.log" 2>&1) && echo "built $3" \
+    || { echo "BUILD FAILED $3"; grep -E "error" "/tmp/build_$3.log" | head -20; return 1; }
+}
+unpack_baseline() { [ -f "$ROOT/baseline.tar" ] && rm -rf /tmp/base && tar -xf "$ROOT/baseline.tar" -C /tmp; }
+fused_rows() {
+  grep -E " (${2:-fused}) " "$1" | grep -v "^|" | awk '{print $1, $6, $7, $8, $9, $10, $12}'
+}
+nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader | tee "$OUT/gpu.txt"
