@@ -31,7 +31,7 @@ fi
 echo "=== reference and compile $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left 30) python bench/bench_ops.py --device cuda --reps 20 --dtypes float32 \
   --shapes sceneflow --ops gwc_volume,concat_volume,soft_argmin --out "$OUT/compile" > "$OUT/bench_compile.log" 2>&1
-fused_rows "$OUT/bench_compile.log" "fused|reference|compile"
+fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
 echo "=== profile $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left 3) python tools/profile_steps.py > "$OUT/profile.txt" 2>&1
 grep -E "us, fwd|^fill" "$OUT/profile.txt"
