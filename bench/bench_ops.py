@@ -19,7 +19,6 @@ Writes bench/results/ops_<device>.csv and .json and prints a markdown table.
 from __future__ import annotations
 
 import argparse
-import csv
 import ctypes
 import gc
 import json
@@ -35,6 +34,7 @@ import torch
 
 import gwc_ops
 from gwc_ops import reference
+from result_files import write_csv  # bench/ is this script's folder
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -253,13 +253,7 @@ def write_results(stem: Path, meta: dict, rows: list) -> None:
     """CSV and JSON of all rows so far (rewritten after every case, so a run cut short by a
     time limit still leaves its numbers)."""
     add_speedups(rows)
-    keys = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(f"{stem}.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(f"{stem}.csv", rows)
     with open(f"{stem}.json", "w") as f:
         json.dump({"meta": meta, "rows": rows}, f, indent=1)
 

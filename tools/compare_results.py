@@ -11,10 +11,12 @@ keep only the JSON.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from result_files import write_csv  # noqa: E402  (bench/ is a folder of scripts)
 
 
 def load_rows(path: Path) -> list[dict]:
@@ -53,16 +55,6 @@ def table(new: list[dict], base: list[dict] | None, impl: str) -> list[str]:
     return lines
 
 
-def write_csv(rows: list[dict], path: Path) -> None:
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("new", type=Path, help="bench_ops.py JSON of the code under test")
@@ -73,7 +65,7 @@ def main(argv=None) -> int:
     new = load_rows(args.new)
     print("\n".join(table(new, load_rows(args.base) if args.base else None, args.impl)))
     if args.csv:
-        write_csv(new, args.csv)
+        write_csv(args.csv, new)
     return 0
 
 
