@@ -30,14 +30,21 @@ demo: build
 test: build cmake-test
 	$(PY) -m pytest -q tests
 
-# The same csrc as a libtorch shared library, and its C++ test through ctest.  The CMake
-# build is CPU-only here: the CUDA sources are already compiled by `build`.
+# The same csrc as a libtorch shared library, and its C++ test through ctest; then the
+# library installed as a CMake package and the same test built by a separate project that
+# finds it (tests/cpp/consumer).  The CMake build is CPU-only here: the CUDA sources are
+# already compiled by `build`.
+TORCH_PREFIX = $$($(PY) -c 'import torch; print(torch.utils.cmake_prefix_path)')
 cmake-test: build
-	cmake -S . -B build/cmake -DGWC_WITH_CUDA=OFF \
-	  -DCMAKE_PREFIX_PATH="$$($(PY) -c 'import torch; print(torch.utils.cmake_prefix_path)')" \
+	cmake -S . -B build/cmake -DGWC_WITH_CUDA=OFF -DCMAKE_PREFIX_PATH="$(TORCH_PREFIX)" \
 	  $$($(PY) tools/cmake_cuda_hints.py)
 	cmake --build build/cmake -j $(MAX_JOBS)
 	ctest --test-dir build/cmake --output-on-failure
+	cmake --install build/cmake --prefix build/cmake/install
+	cmake -S tests/cpp/consumer -B build/cmake/consumer \
+	  -DCMAKE_PREFIX_PATH="$(CURDIR)/build/cmake/install;$(TORCH_PREFIX)" $$($(PY) tools/cmake_cuda_hints.py)
+	cmake --build build/cmake/consumer -j $(MAX_JOBS)
+	build/cmake/consumer/consumer
 
 bench: build
 	$(PY) bench/bench_ops.py

@@ -27,6 +27,7 @@ def test_sdist_has_every_source_and_header(sdist_members):
     needed = [p for p in (ROOT / "csrc").rglob("*") if p.is_file()]
     needed += [ROOT / "CMakeLists.txt", ROOT / "README.md", ROOT / "pyproject.toml"]
     needed += list((ROOT / "tests").rglob("*.cpp")) + list((ROOT / "tests").glob("*.py"))
+    needed += list((ROOT / "tests").rglob("CMakeLists.txt"))
     missing = sorted(p.relative_to(ROOT).as_posix() for p in needed
                      if p.relative_to(ROOT).as_posix() not in sdist_members)
     assert not missing, f"missing from the sdist: {missing}"

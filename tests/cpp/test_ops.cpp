@@ -7,7 +7,7 @@
 #include <cstdio>
 #include <cstdlib>
 
-#include "ops.h"
+#include <gwc_ops/ops.h>
 
 namespace {
 
