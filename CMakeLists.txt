@@ -11,7 +11,10 @@
 # GWC_WITH_CUDA=ON (default: ON when libtorch has CUDA and a CUDA compiler is found)
 # compiles csrc/cuda/*.cu as well; architectures come from TORCH_CUDA_ARCH_LIST.
 cmake_minimum_required(VERSION 3.18)
-project(gwc_ops VERSION 0.1.0 LANGUAGES CXX)
+# One version for the Python package and this one: pyproject.toml's.
+file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/pyproject.toml _version REGEX "^version = \"[0-9.]+\"$")
+string(REGEX MATCH "[0-9]+\\.[0-9]+\\.[0-9]+" _version "${_version}")
+project(gwc_ops VERSION ${_version} LANGUAGES CXX)
 
 # Recent libtorch headers need C++20; older ones build with it too.  (CMake 3.25 knows no
 # CUDA20 dialect, so the CUDA flag is passed by hand below.)
@@ -88,7 +91,7 @@ find_dependency(Torch)
 include("${CMAKE_CURRENT_LIST_DIR}/gwc_opsTargets.cmake")
 ]] @ONLY)
 write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/gwc_opsConfigVersion.cmake
-  VERSION 0.1.0 COMPATIBILITY SameMinorVersion)
+  VERSION ${PROJECT_VERSION} COMPATIBILITY SameMinorVersion)
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/gwc_opsConfig.cmake
               ${CMAKE_CURRENT_BINARY_DIR}/gwc_opsConfigVersion.cmake
         DESTINATION ${_cmake_dir})

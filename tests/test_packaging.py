@@ -1,4 +1,5 @@
-"""The source distribution holds everything a build from it needs (pip install of the sdist)."""
+"""The source distribution holds everything a build from it needs (pip install of the sdist),
+and the package has one version."""
 
 import subprocess
 import sys
@@ -37,3 +38,14 @@ def test_sdist_has_the_python_packages(sdist_members):
     for pkg in ("gwc_ops", "gwcnet"):
         files = [p.relative_to(ROOT).as_posix() for p in (ROOT / pkg).glob("*.py")]
         assert files and all(f in sdist_members for f in files), pkg
+
+
+def test_one_version():
+    """gwc_ops.__version__ is pyproject.toml's (CMakeLists.txt reads it from there)."""
+    import re
+    import tomllib
+
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    init = (ROOT / "gwc_ops" / "__init__.py").read_text()
+    assert re.search(r'^__version__ = "([^"]+)"$', init, re.M).group(1) == version
+    assert "pyproject.toml" in (ROOT / "CMakeLists.txt").read_text()
