@@ -14,6 +14,9 @@ cmake_minimum_required(VERSION 3.18)
 # One version for the Python package and this one: pyproject.toml's.
 file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/pyproject.toml _version REGEX "^version = \"[0-9.]+\"$")
 string(REGEX MATCH "[0-9]+\\.[0-9]+\\.[0-9]+" _version "${_version}")
+if(NOT _version)
+  message(FATAL_ERROR "no version = \"X.Y.Z\" line found in pyproject.toml")
+endif()
 project(gwc_ops VERSION ${_version} LANGUAGES CXX)
 
 # Recent libtorch headers need C++20; older ones build with it too.  (CMake 3.25 knows no

@@ -35,14 +35,15 @@ test: build cmake-test
 # finds it (tests/cpp/consumer).  The CMake build is CPU-only here: the CUDA sources are
 # already compiled by `build`.
 TORCH_PREFIX = $$($(PY) -c 'import torch; print(torch.utils.cmake_prefix_path)')
+CUDA_HINTS = $$($(PY) tools/cmake_cuda_hints.py)
 cmake-test: build
 	cmake -S . -B build/cmake -DGWC_WITH_CUDA=OFF -DCMAKE_PREFIX_PATH="$(TORCH_PREFIX)" \
-	  $$($(PY) tools/cmake_cuda_hints.py)
+	  $(CUDA_HINTS)
 	cmake --build build/cmake -j $(MAX_JOBS)
 	ctest --test-dir build/cmake --output-on-failure
 	cmake --install build/cmake --prefix build/cmake/install
 	cmake -S tests/cpp/consumer -B build/cmake/consumer \
-	  -DCMAKE_PREFIX_PATH="$(CURDIR)/build/cmake/install;$(TORCH_PREFIX)" $$($(PY) tools/cmake_cuda_hints.py)
+	  -DCMAKE_PREFIX_PATH="$(CURDIR)/build/cmake/install;$(TORCH_PREFIX)" $(CUDA_HINTS)
 	cmake --build build/cmake/consumer -j $(MAX_JOBS)
 	build/cmake/consumer/consumer
 
