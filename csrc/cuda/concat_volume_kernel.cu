@@ -1,9 +1,9 @@
 // CUDA kernels of concat_volume.  The forward is a copy, one warp per output row
 // (b, channel, d, y): each lane writes four consecutive x with one vector store, and loads
 // all of its values before it stores any, so a warp has its whole row in flight.  The
-// backward gives each thread four consecutive input-gradient elements of one row, each
-// summing its D planes in order: deterministic, no atomics, every gradient element read
-// once.  The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer
+// backward sums, for each input-gradient element, its D planes in a fixed order (split over
+// the warps of a block, then combined): deterministic, no atomics, every gradient element
+// read once.  The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer
 // (cost_volume).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
@@ -75,20 +75,28 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
   }
 }
 
-// Row (b * C + c) * H + y of both input gradients; a thread takes four consecutive x, a
-// block kRowsPerBlock rows and kLanes * kVec x.
+// Backward: a block takes kXB consecutive x of one row (b * C + c) * H + y of both input
+// gradients; its kSplit warps sum interleaved subsets of the D planes (warp k: d = k,
+// k + kSplit, ...), each lane four consecutive x, and the partial sums are added in a fixed
+// order through shared memory: deterministic, no atomics, and kSplit times the loads in
+// flight of a thread per x (the first version, a thread summing all D planes of its x, had
+// too few threads at GwcNet's 12-channel size to keep the memory busy).
 //   grad_left[x]  = sum_{d <= x} grad[c][d][x]
 //   grad_right[x] = sum_{x + d < W} grad[C + c][d][x + d]
+constexpr int kSplit = 8;
+constexpr int kXB = kLanes * kVec;
+
 template <typename scalar_t>
-__global__ void __launch_bounds__(kLanes* kRowsPerBlock)
+__global__ void __launch_bounds__(kLanes* kSplit)
     concat_backward_kernel(const scalar_t* __restrict__ grad, scalar_t* __restrict__ grad_left,
-                           scalar_t* __restrict__ grad_right, uint32_t rows, int64_t D,
-                           int64_t W, int64_t grad_channels, int64_t offset,
+                           scalar_t* __restrict__ grad_right, int64_t D, int64_t W,
+                           int64_t grad_channels, int64_t offset, cuda::IntDivider div_xblocks,
                            cuda::IntDivider div_H, cuda::IntDivider div_C) {
   using acc = acc_t<scalar_t>;
-  // row = (b * C + c) * H + y
-  const uint32_t row = blockIdx.x * kRowsPerBlock + threadIdx.y;
-  if (row >= rows) return;
+  __shared__ acc part[2][kSplit][kXB];  // [left, right][warp][x]
+  // blockIdx.x = row * xblocks + x block, row = (b * C + c) * H + y
+  const uint32_t row = div_xblocks.div(blockIdx.x);
+  const int64_t xb = int64_t(blockIdx.x - row * div_xblocks.divisor) * kXB;
   const uint32_t q1 = div_H.div(row), q2 = div_C.div(q1);
   const int64_t H = div_H.divisor, C = div_C.divisor;
   const int64_t y = row - q1 * div_H.divisor;
@@ -97,49 +105,55 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
   const int64_t plane = H * W;
   const scalar_t* gl = grad + ((b * grad_channels + offset + c) * D * H + y) * W;
   const scalar_t* gr = grad + ((b * grad_channels + offset + C + c) * D * H + y) * W;
-  const int64_t x = (int64_t(blockIdx.y) * kLanes + threadIdx.x) * kVec;
-  if (x >= W) return;
+  const int lane = threadIdx.x, k = threadIdx.y;
+  const int64_t x = xb + kVec * lane;
   acc sl[kVec], sr[kVec];
 #pragma unroll
   for (int j = 0; j < kVec; ++j) sl[j] = sr[j] = acc(0);
-  const int64_t nl = std::min(D, x + kVec);  // planes with d <= x + j for some j
-  const int64_t nr = std::min(D, W - x);     // planes with x + j + d < W for some j
-#pragma unroll 4
-  for (int64_t d = 0; d < nl; ++d) {
-    bool valid[kVec];
+  if (x < W) {
+    const int64_t nl = std::min(D, x + kVec);  // planes with d <= x + j for some j
+    const int64_t nr = std::min(D, W - x);     // planes with x + j + d < W for some j
+#pragma unroll 2
+    for (int64_t d = k; d < nl; d += kSplit) {
+      bool valid[kVec];
 #pragma unroll
-    for (int j = 0; j < kVec; ++j) valid[j] = x + j >= d && x + j < W;
-    scalar_t v[kVec];
-    load4_masked(gl + d * plane + x, valid, v);
+      for (int j = 0; j < kVec; ++j) valid[j] = x + j >= d && x + j < W;
+      scalar_t v[kVec];
+      load4_masked(gl + d * plane + x, valid, v);
 #pragma unroll
-    for (int j = 0; j < kVec; ++j) sl[j] += acc(v[j]);
+      for (int j = 0; j < kVec; ++j) sl[j] += acc(v[j]);
+    }
+#pragma unroll 2
+    for (int64_t d = k; d < nr; d += kSplit) {
+      const scalar_t* p = gr + d * plane + x + d;
+#pragma unroll
+      for (int j = 0; j < kVec; ++j)
+        if (x + j + d < W) sr[j] += acc(p[j]);
+    }
   }
-#pragma unroll 4
-  for (int64_t d = 0; d < nr; ++d) {
-    const scalar_t* p = gr + d * plane + x + d;
-#pragma unroll
-    for (int j = 0; j < kVec; ++j)
-      if (x + j + d < W) sr[j] += acc(p[j]);
-  }
-  scalar_t vl[kVec], vr[kVec];
 #pragma unroll
   for (int j = 0; j < kVec; ++j) {
-    vl[j] = static_cast<scalar_t>(sl[j]);
-    vr[j] = static_cast<scalar_t>(sr[j]);
+    part[0][k][kVec * lane + j] = sl[j];
+    part[1][k][kVec * lane + j] = sr[j];
   }
-  cuda::store4(grad_left + int64_t(row) * W + x, vl, x, W);
-  cuda::store4(grad_right + int64_t(row) * W + x, vr, x, W);
+  __syncthreads();
+  // Thread t adds the kSplit partial sums of x = xb + t % kXB of gradient t / kXB, in order.
+  static_assert(kLanes * kSplit == 2 * kXB, "one output element per thread");
+  const int t = k * kLanes + lane;
+  const int side = t / kXB, i = t % kXB;
+  if (xb + i < W) {
+    acc sum = part[side][0][i];
+#pragma unroll
+    for (int w = 1; w < kSplit; ++w) sum += part[side][w][i];
+    (side == 0 ? grad_left : grad_right)[int64_t(row) * W + xb + i] = static_cast<scalar_t>(sum);
+  }
 }
 
-// kRowsPerBlock rows per block along x; x_blocks blocks along each row.  Rows are 32-bit
-// indices (decoded with IntDivider).
-dim3 row_grid(const char* op, int64_t rows, int64_t x_blocks = 1) {
+// kRowsPerBlock rows per block; rows are 32-bit indices (decoded with IntDivider).
+dim3 row_grid(const char* op, int64_t rows) {
   TORCH_CHECK(rows < (int64_t(1) << 31), op, ": ", rows,
               " image rows exceed the CUDA kernel's 32-bit row index");
-  TORCH_CHECK(x_blocks <= 65535, op, ": width ", x_blocks * kLanes * kVec,
-              " exceeds the CUDA grid limit");
-  return dim3(static_cast<unsigned>(cuda::ceil_div(rows, kRowsPerBlock)),
-              static_cast<unsigned>(x_blocks));
+  return dim3(static_cast<unsigned>(cuda::ceil_div(rows, kRowsPerBlock)));
 }
 
 }  // namespace
@@ -173,18 +187,20 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_backward_from(
   const int64_t B = grad_left.size(0), C = grad_left.size(1), H = grad_left.size(2),
                 W = grad_left.size(3);
   if (grad_left.numel() == 0) return;
-  const int64_t rows = B * C * H;
+  const int64_t xblocks = cuda::ceil_div(W, kXB);
+  const int64_t blocks = B * C * H * xblocks;
+  TORCH_CHECK(blocks < (int64_t(1) << 31), "concat_volume_backward: B * C * H * ceil(W / ", kXB,
+              ") = ", blocks, " exceeds the CUDA grid limit of 2^31 - 1");
   const int64_t grad_channels = grad.size(1), D = grad.size(2);
   c10::cuda::CUDAGuard guard(grad.device());
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, grad.scalar_type(), "concat_volume_backward_cuda", [&] {
         concat_backward_kernel<scalar_t>
-            <<<row_grid("concat_volume_backward", rows, cuda::ceil_div(W, kLanes * kVec)),
-               dim3(kLanes, kRowsPerBlock), 0, stream>>>(grad.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
-                         grad_right.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(rows), D,
-                         W, grad_channels, channel_offset, cuda::IntDivider(H),
-                         cuda::IntDivider(C));
+            <<<static_cast<unsigned>(blocks), dim3(kLanes, kSplit), 0, stream>>>(
+                grad.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
+                grad_right.mutable_data_ptr<scalar_t>(), D, W, grad_channels, channel_offset,
+                cuda::IntDivider(xblocks), cuda::IntDivider(H), cuda::IntDivider(C));
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
 }

@@ -12,7 +12,7 @@
 namespace gwc_ops {
 namespace cuda {
 
-inline int64_t ceil_div(int64_t a, int64_t b) { return (a + b - 1) / b; }
+__host__ __device__ constexpr int64_t ceil_div(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 // Division of 32-bit indices n < 2^31 by a divisor fixed at launch, as a multiply-high and
 // a shift (the round-up method of Granlund and Montgomery): a 64-bit `/` or `%` is a call

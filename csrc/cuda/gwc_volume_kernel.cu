@@ -105,20 +105,32 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     const int64_t feat = ((t.b * C + t.g * cpg) * H + t.y) * W;  // the group's first row
     scalar_t* ls = ring + (s % kStages) * kStageElems;
     scalar_t* rs = ls + kCC * kXT;
+    // Fixed trip counts (the last one guarded) keep the copies straight-line code.  The
+    // bounds tests are on i, against W - x0 and W - xr0 clamped into 32 bits.
+    const int64_t xr0 = t.x0 - t.d0 - kDB;  // the right window's first x
+    const int cn = static_cast<int>(cpg - c0 < kCC ? cpg - c0 : kCC);
+    const int lmax = static_cast<int>(W - t.x0 < kXT ? W - t.x0 : kXT);
+    const int rmin = static_cast<int>(xr0 >= 0 ? 0 : -xr0 < kRW ? -xr0 : kRW);
+    const int rmax = static_cast<int>(W - xr0 < kRW ? W - xr0 : kRW);
+    const scalar_t* lsrc = left + feat + c0 * plane + t.x0;
+    const scalar_t* rsrc = right + feat + c0 * plane + xr0;
     constexpr int kBytes = kE * sizeof(scalar_t);
-    for (int k = tid; k < kCC * kXT / kE; k += kThreadsF) {
+    constexpr int kLeftChunks = kCC * kXT / kE, kRightChunks = kCC * kRW / kE;
+#pragma unroll
+    for (int q = 0; q < cuda::ceil_div(kLeftChunks, kThreadsF); ++q) {
+      const int k = tid + q * kThreadsF;
+      if (kLeftChunks % kThreadsF != 0 && k >= kLeftChunks) break;
       const int c = k / (kXT / kE), i = k % (kXT / kE) * kE;
-      const int64_t x = t.x0 + i;
-      const bool valid = c0 + c < cpg && x < W;
-      cuda::cp_async<kBytes>(ls + c * kXT + i, valid ? left + feat + (c0 + c) * plane + x : left,
-                             valid);
+      const bool valid = c < cn && i < lmax;
+      cuda::cp_async<kBytes>(ls + c * kXT + i, valid ? lsrc + c * plane + i : left, valid);
     }
-    for (int k = tid; k < kCC * kRW / kE; k += kThreadsF) {
+#pragma unroll
+    for (int q = 0; q < cuda::ceil_div(kRightChunks, kThreadsF); ++q) {
+      const int k = tid + q * kThreadsF;
+      if (kRightChunks % kThreadsF != 0 && k >= kRightChunks) break;
       const int c = k / (kRW / kE), i = k % (kRW / kE) * kE;
-      const int64_t x = t.x0 - t.d0 - kDB + i;
-      const bool valid = c0 + c < cpg && x >= 0 && x < W;
-      cuda::cp_async<kBytes>(rs + c * kRW + i,
-                             valid ? right + feat + (c0 + c) * plane + x : right, valid);
+      const bool valid = c < cn && i >= rmin && i < rmax;
+      cuda::cp_async<kBytes>(rs + c * kRW + i, valid ? rsrc + c * plane + i : right, valid);
     }
   };
 
@@ -216,59 +228,130 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
 }
 
 // ---------------------------------------------------------------------------------------
-// Backward.  Block: one (b, g, y) row and one x tile; it loops over all disparities and
-// over the group's channels in chunks of kCC, kTC thread rows of kCPT channels each.
+// Backward.  Block: one (b, g, y) row and one x tile of kXT pixels; it loops over the
+// group's channels in chunks of kCC (kTC thread rows of kCPT channels each) and, for each
+// chunk, over the disparities in steps of kDPT.
 //   grad_left[c][x]  = scale * sum_d go[d][x] * right[c][x - d]      (x >= d)
 //   grad_right[c][x] = scale * sum_d go[d][x + d] * left[c][x + d]   (x + d < W)
-// go of group g is channel offset + g of grad, which has grad_channels channels.
+// The steps' go tiles stream through a ring of kStagesB shared-memory slots, copied
+// asynchronously kStagesB - 1 steps ahead (the first version loaded a step's tile,
+// synchronised, then computed: 42% of its cycles stalled on those loads; a version that
+// prefetched into registers needed 111 of them and lost half its occupancy).  A chunk's
+// feature rows are copied with its first step.  go of group g is channel offset + g of grad,
+// which has grad_channels channels.
 constexpr int kTC = 4;
 constexpr int kCPT = kCC / kTC;
+constexpr int kThreadsB = kTX * kTC;
+static_assert(kThreadsB == kXT, "the shifted go rows are copied one column per thread");
+// Ring depth of the backward; GWC_BWD_STAGES overrides it, for benchmarking.
+#ifndef GWC_BWD_STAGES
+#define GWC_BWD_STAGES 2
+#endif
+constexpr int kStagesB = GWC_BWD_STAGES;
+static_assert(kStagesB >= 2, "the backward ring needs two slots to overlap copies and compute");
+constexpr int kGoElems = 2 * kDPT * kXT;  // one ring slot: gs and gh below
 
+// Shared memory of the backward, in elements: the feature rows and the ring.
+int64_t backward_smem_elems(int64_t span) { return 2 * kCC * span + kStagesB * kGoElems; }
+
+// Blocks per SM the backward's register budget is set for: 8 (64 registers) fills an SM
+// with 128-thread blocks, as the shared memory allows.
+#ifndef GWC_BWD_BLOCKS_PER_SM
+#define GWC_BWD_BLOCKS_PER_SM 8
+#endif
 template <typename scalar_t>
-__global__ void __launch_bounds__(kTX* kTC)
+constexpr int kBackwardBlocksPerSM = sizeof(acc_t<scalar_t>) > 4 ? 4 : GWC_BWD_BLOCKS_PER_SM;
+
+template <typename scalar_t, int kE>
+__global__ void __launch_bounds__(kThreadsB, kBackwardBlocksPerSM<scalar_t>)
     gwc_backward_kernel(const scalar_t* __restrict__ grad, const scalar_t* __restrict__ left,
                         const scalar_t* __restrict__ right, scalar_t* __restrict__ grad_left,
                         scalar_t* __restrict__ grad_right, int64_t C, int64_t H, int64_t W,
-                        int64_t D, int64_t G, int64_t cpg, int64_t planes, int64_t span,
-                        acc_t<scalar_t> scale, int64_t grad_channels, int64_t offset) {
+                        int64_t D, int64_t G, int64_t cpg, int planes, int span,
+                        acc_t<scalar_t> scale, int64_t grad_channels, int64_t offset,
+                        cuda::IntDivider div_xtiles) {
   using acc = acc_t<scalar_t>;
-  // Dynamic shared memory, in acc:
-  //   gs[kDPT][kXT]   go[d][x0 + i], zero where x < d (those outputs are constant 0)
-  //   gh[kDPT][kXT]   go[d][x0 + i + d] (row d shifted left by d)
-  //   rs[kCC][span]   right[c][x0 - planes_padded + i]
+  // Shared memory, in scalar_t, zero outside the image and for d >= planes:
+  //   rs[kCC][span]   right[c][x0 - dpad + i]   (dpad: planes rounded up to kDPT)
   //   lw[kCC][span]   left[c][x0 + i]
-  // with span = kXT + planes rounded up to kDPT, plus kVec of slack.
+  //   kStagesB slots of gs[kDPT][kXT] = go[dl + dd][x0 + i] and
+  //                     gh[kDPT][kXT] = go[dl + dd][x0 + i + dl + dd] (row shifted left by d)
   extern __shared__ __align__(32) unsigned char smem_raw[];
-  acc* gs = reinterpret_cast<acc*>(smem_raw);
-  acc* gh = gs + kDPT * kXT;
-  acc* rs = gh + kDPT * kXT;
-  acc* lw = rs + kCC * span;
+  scalar_t* rs = reinterpret_cast<scalar_t*>(smem_raw);
+  scalar_t* lw = rs + kCC * span;
+  scalar_t* ring = lw + kCC * span;
 
-  const int64_t row = blockIdx.x;
+  // Adjacent blocks take adjacent x tiles of a row: a tile's shifted gh rows reach into the
+  // next tile's go, which its neighbour reads at about the same time (from L2, not DRAM).
+  const uint32_t row = div_xtiles.div(blockIdx.x);
+  const int64_t x0 = int64_t(blockIdx.x - row * div_xtiles.divisor) * kXT;
   const int64_t y = row % H;
   const int64_t bg = row / H;
   const int64_t b = bg / G;
   const int64_t g = bg % G;
-  const int64_t x0 = int64_t(blockIdx.y) * kXT;
   const int tx = threadIdx.x, tc = threadIdx.y;
   const int tid = tc * kTX + tx;
-  const int nthreads = kTX * kTC;
   const int64_t plane = H * W;
+  const uint32_t plane32 = static_cast<uint32_t>(plane);
   const int64_t feat = ((b * C + g * cpg) * H + y) * W;
-  const int64_t dpad = (planes + kDPT - 1) / kDPT * kDPT;  // rs origin offset, multiple of kDPT
-  // go[d][x] = grad[grow + d * plane + x]
-  const int64_t grow = (b * grad_channels + offset + g) * D * H * W + y * W;
+  const int dpad = (planes + kDPT - 1) / kDPT * kDPT;
+  const int dsteps = dpad / kDPT;
+  // go[d][x0 + i] = go_tile[d * plane + i]
+  const scalar_t* go_tile = grad + (b * grad_channels + offset + g) * D * plane + y * W + x0;
+  // W - x0, clamped to the largest i + d a copy tests against it (fits 32 bits).
+  const int xlim = static_cast<int>(std::min<int64_t>(W - x0, kXT + dpad));
+  constexpr int kBytes = kE * sizeof(scalar_t);
 
-  for (int64_t c0 = 0; c0 < cpg; c0 += kCC) {
-    // Feature rows of this channel chunk, for every disparity at once.
-    for (int k = tid; k < kCC * span; k += nthreads) {
-      const int c = k / span, i = k % span;
+  // The feature rows of channels [c0, c0 + kCC).
+  auto issue_features = [&](int64_t c0) {
+    const int per_row = span / kE;
+    for (int k = tid; k < kCC * per_row; k += kThreadsB) {
+      const int c = k / per_row, i = (k - c * per_row) * kE;
       const bool ch = c0 + c < cpg;
-      const int64_t xr = x0 - dpad + i;
-      const int64_t xl = x0 + i;
-      rs[c * span + i] =
-          (ch && xr >= 0 && xr < W) ? acc(right[feat + (c0 + c) * plane + xr]) : acc(0);
-      lw[c * span + i] = (ch && xl < W) ? acc(left[feat + (c0 + c) * plane + xl]) : acc(0);
+      const int64_t src = feat + (c0 + c) * plane + x0;
+      const bool vr = ch && i >= dpad - x0 && i - dpad < xlim, vl = ch && i < xlim;
+      cuda::cp_async<kBytes>(rs + c * span + i, vr ? right + src - dpad + i : right, vr);
+      cuda::cp_async<kBytes>(lw + c * span + i, vl ? left + src + i : left, vl);
+    }
+  };
+  // The go tiles of step s (disparities s * kDPT + [0, kDPT)) into ring slot s % kStagesB.
+  // The shifted rows start at x0 + d, so they are copied an element at a time.
+  auto issue_go = [&](int s) {
+    if (s >= dsteps) return;
+    const int dl = s * kDPT;
+    scalar_t* gs = ring + (s % kStagesB) * kGoElems;
+    scalar_t* gh = gs + kDPT * kXT;
+    // 32-bit offsets into the group's go planes (the host checks D * H * W < 2^31).
+    const uint32_t base = uint32_t(dl) * plane32;
+    constexpr int kPerThread = kDPT * kXT / kE / kThreadsB;
+    static_assert(kPerThread * kE * kThreadsB == kDPT * kXT, "gs copies must split evenly");
+#pragma unroll
+    for (int q = 0; q < kPerThread; ++q) {
+      const int k = tid + q * kThreadsB;
+      const int dd = k / (kXT / kE), i = k % (kXT / kE) * kE;
+      const bool valid = dl + dd < planes && i < xlim;
+      cuda::cp_async<kBytes>(gs + dd * kXT + i, go_tile + (valid ? base + dd * plane32 + i : 0),
+                             valid);
+    }
+    // go[dl + dd][x0 + tid + dl + dd], walked down the diagonal
+    uint32_t off = base + tid + dl;
+    int xi = tid + dl;
+#pragma unroll
+    for (int dd = 0; dd < kDPT; ++dd) {
+      const bool valid = dd < planes - dl && xi < xlim;
+      cuda::cp_async<sizeof(scalar_t)>(gh + dd * kXT + tid, go_tile + (valid ? off : 0), valid);
+      off += plane32 + 1;
+      ++xi;
+    }
+  };
+
+  const int64_t x = x0 + kVec * tx;
+  for (int64_t c0 = 0; c0 < cpg; c0 += kCC) {
+    issue_features(c0);  // joins the group of step 0
+#pragma unroll
+    for (int p = 0; p < kStagesB - 1; ++p) {
+      issue_go(p);
+      cuda::cp_async_commit();
     }
 
     acc gl[kCPT][kVec], gr[kCPT][kVec];
@@ -277,60 +360,68 @@ __global__ void __launch_bounds__(kTX* kTC)
 #pragma unroll
       for (int j = 0; j < kVec; ++j) gl[p][j] = gr[p][j] = acc(0);
 
-    for (int64_t dl = 0; dl < planes; dl += kDPT) {
-      __syncthreads();  // previous chunk's go tiles (and, first time, rows) are consumed
-      for (int k = tid; k < kDPT * kXT; k += nthreads) {
-        const int i = k % kXT, dd = k / kXT;
-        const int64_t d = dl + dd;
-        const int64_t x = x0 + i;
-        const scalar_t* go = grad + grow + d * plane;
-        gs[k] = (d < planes && x < W && x >= d) ? acc(go[x]) : acc(0);
-        gh[k] = (d < planes && x + d < W) ? acc(go[x + d]) : acc(0);
-      }
-      __syncthreads();
+#pragma unroll 1
+    for (int s = 0; s < dsteps; ++s) {
+      cuda::cp_async_wait<kStagesB - 2>();  // this thread's copies of step s have landed
+      __syncthreads();  // everyone's have, and everyone is done with step s - 1's slot
+      issue_go(s + kStagesB - 1);  // into step s - 1's slot
+      cuda::cp_async_commit();  // (an empty group past the end keeps the wait count right)
 
-      acc gv[kDPT][kVec];
+      const int dl = s * kDPT;
+      const scalar_t* gs = ring + (s % kStagesB) * kGoElems;
+      const scalar_t* gh = gs + kDPT * kXT;
+      // The feature windows of the thread's kCPT channels, then one disparity's go at a time.
+      acc w[kCPT][kWin];
+      // right[x + j - (dl + i)] = rs[c][rbase + kDPT + j - i]
+      const int rbase = dpad - dl - kDPT + kVec * tx;
 #pragma unroll
-      for (int i = 0; i < kDPT; ++i) cuda::load4(&gs[i * kXT + kVec * tx], gv[i]);
-#pragma unroll
-      for (int p = 0; p < kCPT; ++p) {
-        // right[x + j - (dl + i)] = rs[c][wbase + kDPT + j - i]
-        const int64_t wbase = dpad - dl - kDPT + kVec * tx;
-        acc w[kWin];
+      for (int p = 0; p < kCPT; ++p)
 #pragma unroll
         for (int q = 0; q < kWin / kVec; ++q) {
           acc t[kVec];
-          cuda::load4(&rs[(tc * kCPT + p) * span + wbase + kVec * q], t);
+          cuda::load4(rs + (tc * kCPT + p) * span + rbase + kVec * q, t);
 #pragma unroll
-          for (int j = 0; j < kVec; ++j) w[kVec * q + j] = t[j];
+          for (int j = 0; j < kVec; ++j) w[p][kVec * q + j] = t[j];
+        }
+      // Outputs with x + j < d are constant zeros: their go must not count.  With
+      // lim = dl - x0 (clamped, so 32 bits hold it), that is kVec * tx + j < lim + i.
+      const int lim = static_cast<int>(std::max<int64_t>(dl - x0, -2 * kXT));
+      const bool edge = kVec * tx < lim + kDPT;
+#pragma unroll
+      for (int i = 0; i < kDPT; ++i) {
+        acc v[kVec];
+        cuda::load4(gs + i * kXT + kVec * tx, v);
+        if (edge) {
+#pragma unroll
+          for (int j = 0; j < kVec; ++j)
+            if (kVec * tx + j < lim + i) v[j] = acc(0);
         }
 #pragma unroll
-        for (int i = 0; i < kDPT; ++i)
+        for (int p = 0; p < kCPT; ++p)
 #pragma unroll
-          for (int j = 0; j < kVec; ++j) gl[p][j] += gv[i][j] * w[kDPT + j - i];
+          for (int j = 0; j < kVec; ++j) gl[p][j] += v[j] * w[p][kDPT + j - i];
       }
+      // left[x + j + dl + i] = lw[c][dl + kVec * tx + i + j]
 #pragma unroll
-      for (int i = 0; i < kDPT; ++i) cuda::load4(&gh[i * kXT + kVec * tx], gv[i]);
-#pragma unroll
-      for (int p = 0; p < kCPT; ++p) {
-        // left[x + j + dl + i] = lw[c][dl + kVec * tx + i + j]
-        const int64_t wbase = dl + kVec * tx;
-        acc w[kWin];
+      for (int p = 0; p < kCPT; ++p)
 #pragma unroll
         for (int q = 0; q < kWin / kVec; ++q) {
           acc t[kVec];
-          cuda::load4(&lw[(tc * kCPT + p) * span + wbase + kVec * q], t);
+          cuda::load4(lw + (tc * kCPT + p) * span + dl + kVec * tx + kVec * q, t);
 #pragma unroll
-          for (int j = 0; j < kVec; ++j) w[kVec * q + j] = t[j];
+          for (int j = 0; j < kVec; ++j) w[p][kVec * q + j] = t[j];
         }
 #pragma unroll
-        for (int i = 0; i < kDPT; ++i)
+      for (int i = 0; i < kDPT; ++i) {
+        acc v[kVec];
+        cuda::load4(gh + i * kXT + kVec * tx, v);
 #pragma unroll
-          for (int j = 0; j < kVec; ++j) gr[p][j] += gv[i][j] * w[i + j];
+        for (int p = 0; p < kCPT; ++p)
+#pragma unroll
+          for (int j = 0; j < kVec; ++j) gr[p][j] += v[j] * w[p][i + j];
       }
     }
 
-    const int64_t x = x0 + kVec * tx;
 #pragma unroll
     for (int p = 0; p < kCPT; ++p) {
       const int64_t c = c0 + tc * kCPT + p;
@@ -345,8 +436,43 @@ __global__ void __launch_bounds__(kTX* kTC)
         cuda::store4(grad_right + feat + c * plane + x, vr, x, W);
       }
     }
-    __syncthreads();  // rows of this chunk are consumed before the next chunk restages them
+    cuda::cp_async_wait<0>();
+    __syncthreads();  // the chunk's rows and slots are consumed before the next chunk's copies
   }
+}
+
+// Launches the backward for one element type and copy width.
+template <typename scalar_t, int kE>
+void launch_backward(const at::Tensor& grad, int64_t channel_offset, const at::Tensor& l,
+                     const at::Tensor& r, int64_t max_disp, int64_t num_groups,
+                     at::Tensor& grad_left, at::Tensor& grad_right, cudaStream_t stream) {
+  using acc = acc_t<scalar_t>;
+  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
+  const int64_t planes = std::min(max_disp, W);  // planes d >= W hold no valid pixel
+  const int64_t span = kXT + cuda::ceil_div(planes, kDPT) * kDPT;
+  const size_t smem = backward_smem_elems(span) * sizeof(scalar_t);
+  int max_smem = 0;
+  C10_CUDA_CHECK(cudaDeviceGetAttribute(&max_smem, cudaDevAttrMaxSharedMemoryPerBlockOptin,
+                                        l.device().index()));
+  TORCH_CHECK(smem <= static_cast<size_t>(max_smem), "gwc_volume_backward: min(max_disp, W) = ",
+              planes, " needs ", smem, " bytes of shared memory per block on CUDA, more than the ",
+              max_smem, " this GPU allows");
+  TORCH_CHECK(max_disp * H * W < (int64_t(1) << 31), "gwc_volume_backward: max_disp * H * W = ",
+              max_disp * H * W, " exceeds the CUDA kernel's 32-bit offsets within a group's volume");
+  const int64_t xtiles = cuda::ceil_div(W, kXT);
+  const int64_t blocks = B * num_groups * H * xtiles;
+  TORCH_CHECK(blocks < (int64_t(1) << 31), "gwc_volume_backward: B * num_groups * H * ceil(W / ",
+              kXT, ") = ", blocks, " exceeds the CUDA grid limit of 2^31 - 1");
+  auto kernel = gwc_backward_kernel<scalar_t, kE>;
+  if (smem > 48 * 1024)
+    C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
+                                        static_cast<int>(smem)));
+  kernel<<<static_cast<unsigned>(blocks), dim3(kTX, kTC), smem, stream>>>(
+      grad.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+      grad_left.mutable_data_ptr<scalar_t>(), grad_right.mutable_data_ptr<scalar_t>(), C, H, W,
+      max_disp, num_groups, C / num_groups, static_cast<int>(planes), static_cast<int>(span),
+      acc(1) / acc(C / num_groups), grad.size(1), channel_offset, cuda::IntDivider(xtiles));
+  C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 
 }  // namespace
@@ -377,39 +503,24 @@ template <>
 void VolumeKernels<Backend::kCUDA>::gwc_volume_backward_from(
     const at::Tensor& grad, int64_t channel_offset, const at::Tensor& l, const at::Tensor& r,
     int64_t max_disp, int64_t num_groups, at::Tensor& grad_left, at::Tensor& grad_right) {
-  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   if (l.numel() == 0) return;
-  const int64_t planes = std::min(max_disp, W);  // planes d >= W hold no valid pixel
-  const int64_t span = kXT + (planes + kDPT - 1) / kDPT * kDPT + kVec;
-  const int64_t rows = B * num_groups * H;
-  TORCH_CHECK(rows <= INT32_MAX, "gwc_volume_backward: B * num_groups * H = ", rows,
-              " exceeds the CUDA grid limit of 2^31 - 1");
-  const dim3 grid(static_cast<unsigned>(rows), static_cast<unsigned>(cuda::ceil_div(W, kXT)));
-  const dim3 block(kTX, kTC);
-  const int64_t cpg = C / num_groups;
-  const int64_t grad_channels = grad.size(1);
   c10::cuda::CUDAGuard guard(l.device());
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cuda", [&] {
-        using acc = acc_t<scalar_t>;
-        const size_t smem = (2 * kDPT * kXT + 2 * kCC * span) * sizeof(acc);
-        int max_smem = 0;
-        C10_CUDA_CHECK(cudaDeviceGetAttribute(&max_smem, cudaDevAttrMaxSharedMemoryPerBlockOptin,
-                                              l.device().index()));
-        TORCH_CHECK(smem <= static_cast<size_t>(max_smem), "gwc_volume_backward: min(max_disp, W) = ",
-                    planes, " needs ", smem, " bytes of shared memory per block on CUDA, more than the ",
-                    max_smem, " this GPU allows");
-        auto kernel = gwc_backward_kernel<scalar_t>;
-        if (smem > 48 * 1024)
-          C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
-                                              static_cast<int>(smem)));
-        kernel<<<grid, block, smem, stream>>>(
-            grad.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(),
-            r.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
-            grad_right.mutable_data_ptr<scalar_t>(), C, H, W, max_disp, num_groups, cpg, planes,
-            span, acc(1) / acc(cpg), grad_channels, channel_offset);
-        C10_CUDA_KERNEL_LAUNCH_CHECK();
+        // 16-byte copies of the unshifted rows need W and the base pointers aligned to them
+        // (every row offset is then a multiple of W).
+        constexpr int kE = 16 / sizeof(scalar_t);
+        const bool wide = l.size(3) % kE == 0 &&
+                          reinterpret_cast<uintptr_t>(grad.const_data_ptr()) % 16 == 0 &&
+                          reinterpret_cast<uintptr_t>(l.const_data_ptr()) % 16 == 0 &&
+                          reinterpret_cast<uintptr_t>(r.const_data_ptr()) % 16 == 0;
+        if (wide)
+          launch_backward<scalar_t, kE>(grad, channel_offset, l, r, max_disp, num_groups,
+                                        grad_left, grad_right, stream);
+        else
+          launch_backward<scalar_t, 1>(grad, channel_offset, l, r, max_disp, num_groups,
+                                       grad_left, grad_right, stream);
       });
 }
 
