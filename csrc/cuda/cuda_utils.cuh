@@ -8,6 +8,7 @@
 #include <cuda_runtime.h>
 
 #include <cstdint>
+#include <initializer_list>
 
 namespace gwc_ops {
 namespace cuda {
@@ -31,6 +32,26 @@ struct IntDivider {
     return (__umulhi(n, multiplier) + n) >> shift;
   }
 };
+
+// Whether rows of `width` elements of `elem_bytes` each, starting at every one of `bases`,
+// all begin at multiples of `elems` elements in bytes, so that they can be read and written
+// `elems` at a time with aligned vector accesses.
+inline bool rows_aligned(int64_t width, int64_t elems, int64_t elem_bytes,
+                         std::initializer_list<const void*> bases) {
+  if (width % elems != 0) return false;
+  for (const void* p : bases)
+    if (reinterpret_cast<uintptr_t>(p) % (elems * elem_bytes) != 0) return false;
+  return true;
+}
+
+// Lets `kernel` take `bytes` of dynamic shared memory: above the 48 KB default a kernel
+// must opt in.
+template <typename Kernel>
+void allow_dynamic_smem(Kernel kernel, size_t bytes) {
+  if (bytes > 48 * 1024)
+    C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
+                                        static_cast<int>(bytes)));
+}
 
 // Four consecutive elements, aligned so that one 16-byte (8 for half types) store writes them.
 template <typename T>

@@ -212,9 +212,7 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
               tiles * chunks, " stages exceed the CUDA kernel's 32-bit stage index");
   const size_t smem = forward_smem_bytes(sizeof(scalar_t));
   auto kernel = gwc_forward_kernel<scalar_t, kE>;
-  if (smem > 48 * 1024)
-    C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
-                                        static_cast<int>(smem)));
+  cuda::allow_dynamic_smem(kernel, smem);
   int per_sm = 0, sms = 0;
   C10_CUDA_CHECK(cudaOccupancyMaxActiveBlocksPerMultiprocessor(&per_sm, kernel, kThreadsF, smem));
   C10_CUDA_CHECK(cudaDeviceGetAttribute(&sms, cudaDevAttrMultiProcessorCount, l.device().index()));
@@ -464,9 +462,7 @@ void launch_backward(const at::Tensor& grad, int64_t channel_offset, const at::T
   TORCH_CHECK(blocks < (int64_t(1) << 31), "gwc_volume_backward: B * num_groups * H * ceil(W / ",
               kXT, ") = ", blocks, " exceeds the CUDA grid limit of 2^31 - 1");
   auto kernel = gwc_backward_kernel<scalar_t, kE>;
-  if (smem > 48 * 1024)
-    C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize,
-                                        static_cast<int>(smem)));
+  cuda::allow_dynamic_smem(kernel, smem);
   kernel<<<static_cast<unsigned>(blocks), dim3(kTX, kTC), smem, stream>>>(
       grad.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
       grad_left.mutable_data_ptr<scalar_t>(), grad_right.mutable_data_ptr<scalar_t>(), C, H, W,
@@ -487,11 +483,10 @@ void VolumeKernels<Backend::kCUDA>::gwc_volume_into(
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_cuda", [&] {
-        // 16-byte copies need every staged row to start 16-byte aligned.
+        // kE elements per copy where every staged row starts 16-byte aligned.
         constexpr int kE = 16 / sizeof(scalar_t);
-        const bool wide = W % kE == 0 &&
-                          reinterpret_cast<uintptr_t>(l.const_data_ptr()) % 16 == 0 &&
-                          reinterpret_cast<uintptr_t>(r.const_data_ptr()) % 16 == 0;
+        const bool wide = cuda::rows_aligned(W, kE, sizeof(scalar_t),
+                                             {l.const_data_ptr(), r.const_data_ptr()});
         if (wide)
           launch_forward<scalar_t, kE>(l, r, out, max_disp, num_groups, channel_offset, stream);
         else
@@ -508,13 +503,12 @@ void VolumeKernels<Backend::kCUDA>::gwc_volume_backward_from(
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cuda", [&] {
-        // 16-byte copies of the unshifted rows need W and the base pointers aligned to them
-        // (every row offset is then a multiple of W).
+        // kE elements per copy of the unshifted rows where every row of the output
+        // gradient and the features starts 16-byte aligned.
         constexpr int kE = 16 / sizeof(scalar_t);
-        const bool wide = l.size(3) % kE == 0 &&
-                          reinterpret_cast<uintptr_t>(grad.const_data_ptr()) % 16 == 0 &&
-                          reinterpret_cast<uintptr_t>(l.const_data_ptr()) % 16 == 0 &&
-                          reinterpret_cast<uintptr_t>(r.const_data_ptr()) % 16 == 0;
+        const bool wide = cuda::rows_aligned(
+            l.size(3), kE, sizeof(scalar_t),
+            {grad.const_data_ptr(), l.const_data_ptr(), r.const_data_ptr()});
         if (wide)
           launch_backward<scalar_t, kE>(grad, channel_offset, l, r, max_disp, num_groups,
                                         grad_left, grad_right, stream);

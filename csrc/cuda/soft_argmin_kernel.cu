@@ -10,7 +10,6 @@
 #include <torch/library.h>
 
 #include <algorithm>
-#include <initializer_list>
 
 #include "../gwc_math.h"
 #include "../soft_argmin_host.h"
@@ -112,14 +111,6 @@ __global__ void __launch_bounds__(kThreads)
   }
 }
 
-// Four pixels per thread when every plane starts 4-element aligned in all the tensors.
-bool four_wide(int64_t plane, std::initializer_list<const void*> ptrs, size_t elem) {
-  if (plane % 4 != 0) return false;
-  for (const void* q : ptrs)
-    if (reinterpret_cast<uintptr_t>(q) % (4 * elem) != 0) return false;
-  return true;
-}
-
 unsigned pixel_blocks(int64_t threads) {
   // Grid-stride loops cover any remainder: cap the grid well inside its limit.
   return static_cast<unsigned>(std::min<int64_t>(cuda::ceil_div(threads, kThreads), 1 << 20));
@@ -140,8 +131,8 @@ void SoftArgminKernels<Backend::kCUDA>::forward(const at::Tensor& cost, at::Tens
         const scalar_t* c = cost.const_data_ptr<scalar_t>();
         scalar_t* d = disp.mutable_data_ptr<scalar_t>();
         acc* st = stats.defined() ? stats.mutable_data_ptr<acc>() : nullptr;
-        if (four_wide(H * W, {c, d}, sizeof(scalar_t)) &&
-            (st == nullptr || four_wide(H * W, {st}, sizeof(acc))))
+        if (cuda::rows_aligned(H * W, 4, sizeof(scalar_t), {c, d}) &&
+            (st == nullptr || cuda::rows_aligned(H * W, 4, sizeof(acc), {st})))
           soft_argmin_forward_kernel<scalar_t, 4>
               <<<pixel_blocks(pixels / 4), kThreads, 0, stream>>>(c, d, st, pixels, D, H * W);
         else
@@ -165,7 +156,8 @@ void SoftArgminKernels<Backend::kCUDA>::backward(const at::Tensor& grad, const a
         const scalar_t* c = cost.const_data_ptr<scalar_t>();
         const acc* st = stats.const_data_ptr<acc>();
         scalar_t* gc = grad_cost.mutable_data_ptr<scalar_t>();
-        if (four_wide(H * W, {g, c, gc}, sizeof(scalar_t)) && four_wide(H * W, {st}, sizeof(acc)))
+        if (cuda::rows_aligned(H * W, 4, sizeof(scalar_t), {g, c, gc}) &&
+            cuda::rows_aligned(H * W, 4, sizeof(acc), {st}))
           soft_argmin_backward_kernel<scalar_t, 4>
               <<<pixel_blocks(pixels / 4), kThreads, 0, stream>>>(g, c, st, gc, pixels, D, H * W);
         else
