@@ -25,6 +25,23 @@ using acc_t = typename Acc<T>::type;
 
 GWC_HD float exp_(float x) { return ::expf(x); }
 GWC_HD double exp_(double x) { return ::exp(x); }
+// 2^x.  In float on the GPU: the special-function unit's ex2 alone (2 ulp; results below
+// 2^-126 flush to 0, which only softmax weights 1e-38 times the maximum's could be), where
+// exp2f adds a range fix-up of three instructions.
+GWC_HD float exp2_(float x) {
+#if defined(__CUDA_ARCH__)
+  float y;
+  asm("ex2.approx.ftz.f32 %0, %1;" : "=f"(y) : "f"(x));
+  return y;
+#else
+  return ::exp2f(x);
+#endif
+}
+GWC_HD double exp2_(double x) { return ::exp2(x); }
+constexpr double kLog2e = 1.4426950408889634;  // exp(x) = exp2(x * log2(e))
+// The larger of a and b, or the other where one is NaN.
+GWC_HD float fmax_(float a, float b) { return ::fmaxf(a, b); }
+GWC_HD double fmax_(double a, double b) { return ::fmax(a, b); }
 GWC_HD float log_(float x) { return ::logf(x); }
 GWC_HD double log_(double x) { return ::log(x); }
 // a * b + c rounded once.  ATen's interpolation kernels are compiled with FMA contraction,
@@ -42,6 +59,10 @@ GWC_HD int64_t first_valid_x(int64_t d, int64_t width) { return d < width ? d : 
 // maximum arrives the old sums are rescaled instead of exponentiating the new element.
 // With kEntropy it also keeps q = sum (c_k - m) * exp(c_k - m), which gives the entropy of
 // the softmax in the same pass: -sum p log p = log(s) - q / s.
+// Costs per push_chunk in the soft_argmin kernels (CPU and CUDA alike, so that their
+// results round alike): 8 planes in flight per GPU thread.
+constexpr int kSoftArgminChunk = 8;
+
 template <typename T, bool kEntropy = false>
 struct SoftArgminState {
   T m;
@@ -72,6 +93,34 @@ struct SoftArgminState {
     s = up ? s * t + T(1) : s + t;
     e = up ? e * t + k : e + k * t;
     m = up ? v : m;
+  }
+
+  // Merges kN consecutive costs v[0..kN), at disparities k0, k0 + 1, ..., into the state
+  // (-inf pads a short last chunk).  The chunk's maximum comes first, so each element costs
+  // one exponential against it and two additions, and the old sums one rescaling per chunk:
+  // a third of the GPU instructions per element of push (whose forward took the same time
+  // in bf16 as in fp32: instructions, not bytes, bound it), with the chunk's exponentials
+  // independent of each other.  exp2 of the difference scaled by log2(e): on the GPU one
+  // special-function instruction rather than expf's sequence of eight.
+  // The same sums as kN pushes up to rounding; a +inf cost gives NaN, as torch.softmax does.
+  template <int kN>
+  GWC_HD void push_chunk(const T (&v)[kN], T k0) {
+    static_assert(!kEntropy, "push_chunk keeps no entropy term");
+    T mn = m;  // NaN costs are never the maximum; they reach the sums through exp2
+    GWC_UNROLL
+    for (int j = 0; j < kN; ++j) mn = fmax_(v[j], mn);
+    const T ref = mn == T(-INFINITY) ? T(0) : mn;  // every cost so far -inf: sums stay 0
+    T sc = T(0), ec = T(0);  // the chunk's sums, disparities counted from k0
+    GWC_UNROLL
+    for (int j = 0; j < kN; ++j) {
+      const T t = exp2_((v[j] - ref) * T(kLog2e));
+      sc += t;
+      ec += T(j) * t;
+    }
+    const T r = exp2_((m - ref) * T(kLog2e));
+    s = s * r + sc;
+    e = e * r + (k0 * sc + ec);
+    m = mn;
   }
 
   // sum_k k * softmax(c)_k

@@ -15,3 +15,12 @@
 #else
 #define GWC_CPU_MULTIVERSION
 #endif
+
+// Full unrolling of a short fixed-trip loop in shared code, spelled for each compiler (the
+// CUDA spelling is an unknown pragma to g++): register arrays indexed by the loop counter
+// stay in registers only when the loop is unrolled.
+#if defined(__CUDACC__) || defined(__HIPCC__)
+#define GWC_UNROLL _Pragma("unroll")
+#else
+#define GWC_UNROLL _Pragma("GCC unroll 16")
+#endif

@@ -84,10 +84,13 @@ def test_concat_volume_forward(device, dtype, contiguous, shape):
     assert torch.equal(out.cpu(), reference.concat_volume(left.cpu(), right.cpu(), d))
 
 
-# (2, 6, 2, 6) and (1, 5, 3, 4): planes of a multiple of 4 pixels, the CUDA vector path.
+# (2, 6, 2, 6), (1, 5, 3, 4) and (2, 20, 2, 4): planes of a multiple of 4 pixels, the CUDA
+# vector path.  D = 20 and 48: whole chunks of 8 planes (the kernels' push_chunk), 20 and
+# the others a short last chunk too.
 COST_SHAPES = [
     (1, 5, 3, 4),
     (2, 6, 2, 6),
+    (2, 20, 2, 4),
     (2, 1, 2, 3),
     (1, 48, 3, 17),
     (3, 7, 1, 1),
@@ -115,10 +118,23 @@ def test_soft_argmin_large_and_infinite_costs(device):
     cost = torch.randn(2, 9, 3, 5, dtype=torch.float64, device=device) * 1e4
     cost[0, 3] = float("-inf")  # an impossible disparity gets probability 0
     cost[1, 0, 0, 0] = float("-inf")  # -inf as the first element of a pixel
+    cost[1, :8, 1, 2] = float("-inf")  # a whole chunk of 8 planes of -inf, then finite costs
     out = gwc_ops.soft_argmin(cost.float())
     ref = reference.soft_argmin(cost.cpu())
     assert torch.isfinite(out).all()
     torch.testing.assert_close(out.cpu().double(), ref, atol=1e-4, rtol=1e-5)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_soft_argmin_nan_propagates(device):
+    # A NaN cost makes its pixel's disparity NaN, as torch.softmax does, and no other pixel's.
+    cost = torch.randn(1, 11, 2, 4, device=device)
+    cost[0, 9, 1, 3] = float("nan")
+    out = gwc_ops.soft_argmin(cost).cpu()
+    ref = reference.soft_argmin(cost.cpu())
+    assert torch.isnan(out[0, 1, 3]) and torch.isnan(ref[0, 1, 3])
+    out[0, 1, 3] = ref[0, 1, 3] = 0
+    torch.testing.assert_close(out, ref)
 
 
 # ---------------------------------------------------------------------------------------

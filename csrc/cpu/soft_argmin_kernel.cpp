@@ -1,11 +1,13 @@
 // CPU kernels of soft_argmin.  One task per (b, y) image row: the W pixels of the row are
-// updated together plane by plane, so the strided disparity axis is read in contiguous
-// rows of W values.
+// updated together, kSoftArgminChunk planes at a time (push_chunk, as on the GPU), so the
+// strided disparity axis is read in contiguous rows of W values.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
 
+#include <algorithm>
+#include <cmath>
 #include <vector>
 
 #include "../gwc_math.h"
@@ -22,6 +24,7 @@ void soft_argmin_forward_kernel(const scalar_t* __restrict__ cost, scalar_t* __r
                                 acc_t<scalar_t>* __restrict__ stats, int64_t B, int64_t D,
                                 int64_t H, int64_t W) {
   using acc = acc_t<scalar_t>;
+  constexpr int kN = math::kSoftArgminChunk;
   const int64_t plane = H * W;
   const int64_t pixels = B * plane;
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
@@ -31,8 +34,16 @@ void soft_argmin_forward_kernel(const scalar_t* __restrict__ cost, scalar_t* __r
       const int64_t b = row / H;
       const scalar_t* c = cost + (b * D * H + y) * W;
       for (auto& s : state) s.init();
-      for (int64_t k = 0; k < D; ++k, c += plane)
-        for (int64_t x = 0; x < W; ++x) state[x].push(acc(c[x]), acc(k));
+      for (int64_t k0 = 0; k0 < D; k0 += kN) {
+        const scalar_t* ck = c + k0 * plane;
+        const int64_t n = std::min<int64_t>(kN, D - k0);
+        for (int64_t x = 0; x < W; ++x) {
+          acc v[kN];
+          for (int64_t j = 0; j < kN; ++j)
+            v[j] = j < n ? acc(ck[j * plane + x]) : acc(-INFINITY);
+          state[x].push_chunk(v, acc(k0));
+        }
+      }
       for (int64_t x = 0; x < W; ++x) {
         const int64_t p = row * W + x;
         const acc d = state[x].disparity();

@@ -1,10 +1,10 @@
 // CUDA kernels of soft_argmin: a thread walks the disparity axis for kP consecutive pixels
 // of a plane (consecutive threads take consecutive pixel groups, so every load is
 // coalesced).  With kP = 4 (planes of a multiple of 4 pixels, aligned cost) one vector load
-// brings the four pixels' costs of a plane, and the four independent softmax chains keep
-// the thread's loads and exponentials overlapping.  The forward is a single pass with the
-// online soft-argmin of gwc_math.h; the backward reads the cost once more, using the saved
-// log-sum-exp and disparity.
+// brings the four pixels' costs of a plane.  The forward is a single pass with the online
+// soft-argmin of gwc_math.h, kSoftArgminChunk planes at a time: the chunk's loads are all
+// in flight together, then its kP * kSoftArgminChunk exponentials are independent.  The
+// backward reads the cost once more, using the saved log-sum-exp and disparity.
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
@@ -43,6 +43,27 @@ __device__ __forceinline__ void store_group(T* __restrict__ p, const T (&v)[kP])
   }
 }
 
+constexpr int kChunk = math::kSoftArgminChunk;
+
+// v[j][i] = c[(k0 + i) * plane + j], the costs of a chunk of planes (only the first n of them
+// when kTail; -inf pads the rest, which push_chunk gives weight 0).
+template <int kP, bool kTail, typename scalar_t, typename acc>
+__device__ __forceinline__ void load_chunk(const scalar_t* __restrict__ c, int64_t plane,
+                                           int64_t n, acc (&v)[kP][kChunk]) {
+#pragma unroll
+  for (int i = 0; i < kChunk; ++i) {
+    scalar_t t[kP];
+    if (!kTail || i < n) {
+      load_group<kP>(c + i * plane, t);
+#pragma unroll
+      for (int j = 0; j < kP; ++j) v[j][i] = acc(t[j]);
+    } else {
+#pragma unroll
+      for (int j = 0; j < kP; ++j) v[j][i] = acc(-INFINITY);
+    }
+  }
+}
+
 // stats (nullable): [2, pixels], log-sum-exp then disparity, in acc_t<scalar_t>.
 template <typename scalar_t, int kP>
 __global__ void __launch_bounds__(kThreads)
@@ -57,12 +78,17 @@ __global__ void __launch_bounds__(kThreads)
     math::SoftArgminState<acc> s[kP];
 #pragma unroll
     for (int j = 0; j < kP; ++j) s[j].init();
-#pragma unroll 4
-    for (int64_t k = 0; k < D; ++k) {
-      scalar_t v[kP];
-      load_group<kP>(c + k * plane, v);
+    acc v[kP][kChunk];
+    int64_t k0 = 0;
+    for (; k0 + kChunk <= D; k0 += kChunk) {
+      load_chunk<kP, false>(c + k0 * plane, plane, kChunk, v);
 #pragma unroll
-      for (int j = 0; j < kP; ++j) s[j].push(acc(v[j]), acc(k));
+      for (int j = 0; j < kP; ++j) s[j].push_chunk(v[j], acc(k0));
+    }
+    if (k0 < D) {
+      load_chunk<kP, true>(c + k0 * plane, plane, D - k0, v);
+#pragma unroll
+      for (int j = 0; j < kP; ++j) s[j].push_chunk(v[j], acc(k0));
     }
     scalar_t out[kP];
     acc lse[kP], d[kP];
