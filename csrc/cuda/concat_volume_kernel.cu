@@ -1,9 +1,8 @@
-// CUDA kernels of concat_volume.  The forward is a copy, one warp per output row
-// (b, channel, d, y): each lane writes four consecutive x with one vector store, and loads
-// all of its values before it stores any, so a warp has its whole row in flight.  The
-// backward sums, for each input-gradient element, its D planes in a fixed order (split over
-// the warps of a block, then combined): deterministic, no atomics, every gradient element
-// read once.  The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer
+// CUDA kernels of concat_volume.  The forward is a copy: a block stages a feature row in
+// shared memory once and writes its disparities' output rows from there.  The backward
+// sums, for each input-gradient element, its D planes in a fixed order (split over the
+// warps of a block, then combined): deterministic, no atomics, every gradient element read
+// once.  The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer
 // (cost_volume).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
@@ -21,9 +20,10 @@ namespace {
 using math::acc_t;
 
 constexpr int kLanes = 32;
-constexpr int kRowsPerBlock = 8;
-constexpr int kVec = 4;     // consecutive x per lane
-constexpr int kUnroll = 2;  // vectors per lane loaded before the first store
+constexpr int kWarps = 8;          // forward: output rows written at once by a block
+constexpr int kMaxXTile = 1024;    // forward: x per block at most
+constexpr int kMaxDTile = 64;      // forward: disparities per block at most
+constexpr int kVec = 4;            // backward: consecutive x per lane
 
 // Four consecutive elements p[0..4), each read only where valid[j]; one vector load when
 // all four are needed and p is aligned for it.
@@ -37,40 +37,59 @@ __device__ __forceinline__ void load4_masked(const T* p, const bool (&valid)[kVe
   }
 }
 
+// Forward: a block takes one source row (b, channel, y) of left or right, an x tile and
+// a tile of dt disparities.  It stages the row's window in shared memory once (zeros
+// outside the image, so the right half's x < d outputs come out 0 by themselves) and its
+// warps then write the tile's output rows from it, one warp per row, 32 consecutive x per
+// store: every feature element is read from global memory once per tile instead of once
+// per disparity, and the index decoding is paid once per block.  (The first version, one
+// warp per output row loading its own copy, reached 47-66% of the floor: a short-lived
+// warp's load had to return before its only stores.)
+//   left half:  out[c][d][x]     = x >= d ? left[c][x] : 0,  window win[i] = left[x0 + i]
+//   right half: out[C + c][d][x] = right[c][x - d] (0 for x < d),
+//               window win[i] = right[x0 - d0 - dt + i], so x - d is win[x - x0 + dt - dd]
+// with d = d0 + dd.
 template <typename scalar_t>
-__global__ void __launch_bounds__(kLanes* kRowsPerBlock)
+__global__ void __launch_bounds__(kLanes* kWarps)
     concat_forward_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
-                          scalar_t* __restrict__ out, uint32_t rows, int64_t C, int64_t W,
-                          int64_t out_channels, int64_t offset, cuda::IntDivider div_H,
-                          cuda::IntDivider div_D, cuda::IntDivider div_2C) {
-  // row = ((b * 2C + ch) * D + d) * H + y
-  const uint32_t row = blockIdx.x * kRowsPerBlock + threadIdx.y;
-  if (row >= rows) return;
-  const uint32_t q1 = div_H.div(row), q2 = div_D.div(q1), q3 = div_2C.div(q2);
-  const int64_t H = div_H.divisor, D = div_D.divisor;
+                          scalar_t* __restrict__ out, int64_t C, int64_t W, int64_t D, int xt,
+                          int dt, int64_t out_channels, int64_t offset,
+                          cuda::IntDivider div_dtiles, cuda::IntDivider div_xtiles,
+                          cuda::IntDivider div_H, cuda::IntDivider div_2C) {
+  extern __shared__ __align__(16) unsigned char smem_raw[];
+  scalar_t* win = reinterpret_cast<scalar_t*>(smem_raw);
+  // blockIdx.x = (row * xtiles + x tile) * dtiles + d tile, row = (b * 2C + ch) * H + y
+  const uint32_t rx = div_dtiles.div(blockIdx.x);
+  const uint32_t row = div_xtiles.div(rx);
+  const uint32_t q1 = div_H.div(row), b = div_2C.div(q1);
+  const int64_t H = div_H.divisor;
+  const int64_t d0 = int64_t(blockIdx.x - rx * div_dtiles.divisor) * dt;
+  const int64_t x0 = int64_t(rx - row * div_xtiles.divisor) * xt;
   const int64_t y = row - q1 * div_H.divisor;
-  const int64_t d = q1 - q2 * div_D.divisor;
-  const int64_t ch = q2 - q3 * div_2C.divisor;
-  const int64_t b = q3;
+  const int64_t ch = q1 - b * div_2C.divisor;
   const bool is_left = ch < C;
   const scalar_t* src = (is_left ? left : right) + ((b * C + (is_left ? ch : ch - C)) * H + y) * W;
-  const int64_t shift = is_left ? 0 : d;  // right half: out[x] = right[x - d]
-  const int64_t x0 = math::first_valid_x(d, W);
-  scalar_t* o = out + (((b * out_channels + offset + ch) * D + d) * H + y) * W;
-  for (int64_t xb = kVec * threadIdx.x; xb < W; xb += kVec * kLanes * kUnroll) {
-    scalar_t v[kUnroll][kVec];
-#pragma unroll
-    for (int u = 0; u < kUnroll; ++u) {
-      const int64_t x = xb + u * kVec * kLanes;
-      bool valid[kVec];
-#pragma unroll
-      for (int j = 0; j < kVec; ++j) valid[j] = x + j >= x0 && x + j < W;
-      load4_masked(src + x - shift, valid, v[u]);
-    }
-#pragma unroll
-    for (int u = 0; u < kUnroll; ++u) {
-      const int64_t x = xb + u * kVec * kLanes;
-      if (x < W) cuda::store4(o + x, v[u], x, W);
+  const int64_t xs = is_left ? x0 : x0 - d0 - dt;  // the window's first x
+  const int tid = threadIdx.y * kLanes + threadIdx.x;
+  for (int i = tid; i < xt + dt; i += kLanes * kWarps) {
+    const int64_t xi = xs + i;
+    win[i] = xi >= 0 && xi < W ? src[xi] : scalar_t(0);
+  }
+  __syncthreads();
+
+  const int dn = static_cast<int>(std::min<int64_t>(dt, D - d0));
+  const int xn = static_cast<int>(std::min<int64_t>(xt, W - x0));
+  scalar_t* o = out + (((b * out_channels + offset + ch) * D + d0) * H + y) * W + x0;
+  for (int dd = threadIdx.y; dd < dn; dd += kWarps) {
+    const int64_t d = d0 + dd;
+    scalar_t* od = o + dd * H * W;
+    if (is_left) {
+#pragma unroll 4
+      for (int i = threadIdx.x; i < xn; i += kLanes) od[i] = x0 + i >= d ? win[i] : scalar_t(0);
+    } else {
+      const scalar_t* w = win + dt - dd;
+#pragma unroll 4
+      for (int i = threadIdx.x; i < xn; i += kLanes) od[i] = w[i];
     }
   }
 }
@@ -149,13 +168,6 @@ __global__ void __launch_bounds__(kLanes* kSplit)
   }
 }
 
-// kRowsPerBlock rows per block; rows are 32-bit indices (decoded with IntDivider).
-dim3 row_grid(const char* op, int64_t rows) {
-  TORCH_CHECK(rows < (int64_t(1) << 31), op, ": ", rows,
-              " image rows exceed the CUDA kernel's 32-bit row index");
-  return dim3(static_cast<unsigned>(cuda::ceil_div(rows, kRowsPerBlock)));
-}
-
 }  // namespace
 
 template <>
@@ -164,18 +176,26 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_into(
     int64_t channel_offset) {
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   if (l.numel() == 0) return;
-  const int64_t rows = B * 2 * C * max_disp * H;
+  // x tile: the row rounded up to whole warps, at most kMaxXTile; d tile: at most kMaxDTile.
+  const int64_t xt = std::min<int64_t>(cuda::ceil_div(W, kLanes) * kLanes, kMaxXTile);
+  const int64_t dt = std::min<int64_t>(max_disp, kMaxDTile);
+  const int64_t xtiles = cuda::ceil_div(W, xt), dtiles = cuda::ceil_div(max_disp, dt);
+  const int64_t blocks = B * 2 * C * H * xtiles * dtiles;
+  TORCH_CHECK(blocks < (int64_t(1) << 31), "concat_volume: B * 2C * H * ceil(W / ", xt,
+              ") * ceil(max_disp / ", dt, ") = ", blocks,
+              " exceeds the CUDA kernel's 32-bit tile index");
   const int64_t out_channels = out.size(1);
   c10::cuda::CUDAGuard guard(l.device());
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "concat_volume_cuda", [&] {
+        const size_t smem = (xt + dt) * sizeof(scalar_t);  // at most 8.5 KB
         concat_forward_kernel<scalar_t>
-            <<<row_grid("concat_volume", rows), dim3(kLanes, kRowsPerBlock), 0, stream>>>(
+            <<<static_cast<unsigned>(blocks), dim3(kLanes, kWarps), smem, stream>>>(
                 l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-                out.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(rows), C, W,
-                out_channels, channel_offset, cuda::IntDivider(H), cuda::IntDivider(max_disp),
-                cuda::IntDivider(2 * C));
+                out.mutable_data_ptr<scalar_t>(), C, W, max_disp, static_cast<int>(xt),
+                static_cast<int>(dt), out_channels, channel_offset, cuda::IntDivider(dtiles),
+                cuda::IntDivider(xtiles), cuda::IntDivider(H), cuda::IntDivider(2 * C));
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
 }
