@@ -6,34 +6,48 @@
 # ops at every GPU shape; the baseline's fused ops; the reference loop and torch.compile of
 # it (float32, Scene Flow); tools/profile_steps.py.  Results: logs and the bench JSONs under
 # $OUT.  For a short budget: TEST_K (a pytest -k expression), TEST_CAP (seconds for the
-# tests, default 220), OPS and SHAPES (bench_ops.py lists).
+# tests, default 220), OPS and SHAPES (bench_ops.py lists).  Where extra.tar (a `git archive
+# --prefix=extra/` of a second candidate) lies in the root too, it is built beside them and,
+# after the compile rows, its gwc_volume CUDA tests and fused gwc_volume rows go to
+# $OUT/extra.log.
 source "$(dirname "$0")/gpu_common.sh"
 CAP=${TEST_CAP:-220}
+XR=0; [ -f "$ROOT/extra.tar" ] && XR=110  # seconds kept back for the extra tree's steps
 OPS=${OPS:-gwc_volume,concat_volume,soft_argmin,cost_volume} SHAPES=${SHAPES:+--shapes $SHAPES}
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 4 base &
+[ -f "$ROOT/extra.tar" ] && rm -rf /tmp/extra && tar -xf "$ROOT/extra.tar" -C /tmp && build /tmp/extra 4 extra &
 build "$ROOT" 12 main || exit 1
 echo "=== test $(date +%T)"
 t=$(left 40)
 PYTHONPATH=$ROOT timeout $(( t < CAP ? t : CAP )) python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
   -p no:cacheprovider --maxfail=30 ${TEST_K:+-k "$TEST_K"} 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -4
 echo "=== bench $(date +%T)"
-PYTHONPATH=$ROOT timeout $(left 150) python bench/bench_ops.py --device cuda --no-compile --no-reference --reps 30 \
+PYTHONPATH=$ROOT timeout $(left $(( 150 + XR ))) python bench/bench_ops.py --device cuda --no-compile --no-reference --reps 30 \
   --ops $OPS $SHAPES --out "$OUT/main" > "$OUT/bench_main.log" 2>&1
 fused_rows "$OUT/bench_main.log"
-wait  # the baseline's build
+wait  # the baseline's and the extra tree's builds
 if ls /tmp/base/gwc_ops/_C*.so > /dev/null 2>&1; then
   echo "=== baseline $(date +%T)"
-  (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(left 110) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
+  (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(left $(( 110 + XR ))) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
      --no-reference --reps 30 --ops $OPS $SHAPES --out /tmp/res_base > "$OUT/bench_base.log" 2>&1)
   fused_rows "$OUT/bench_base.log"
 fi
 echo "=== reference and compile $(date +%T)"
-PYTHONPATH=$ROOT timeout $(left 30) python bench/bench_ops.py --device cuda --reps 20 --dtypes float32 \
+PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --device cuda --reps 20 --dtypes float32 \
   --shapes sceneflow --ops gwc_volume,concat_volume,soft_argmin --out "$OUT/compile" > "$OUT/bench_compile.log" 2>&1
 fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
+if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
+  echo "=== extra $(date +%T)"
+  (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(( $(left 60) < 55 ? $(left 60) : 55 )) python -m pytest -q tests/test_ops.py -p no:cacheprovider \
+     --maxfail=10 -k "cuda and gwc_volume and not compile" 2>&1 | tail -15
+   PYTHONPATH=/tmp/extra timeout $(left 15) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
+     --no-reference --reps 30 --ops gwc_volume $SHAPES --out /tmp/res_extra 2>&1) > "$OUT/extra.log"
+  grep -E "passed|failed|error" "$OUT/extra.log" | tail -3; fused_rows "$OUT/extra.log"
+fi
 echo "=== profile $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left 3) python tools/profile_steps.py > "$OUT/profile.txt" 2>&1
 grep -E "us, fwd|^fill" "$OUT/profile.txt"
 rm -f "$OUT"/main/*.csv "$OUT"/compile/*.csv  # the JSON has the same rows (8 files come back)
+[ -f "$OUT/extra.log" ] && rm -f "$OUT/gpu.txt"  # its line is in the output above
 echo "=== done $(date +%T)"
