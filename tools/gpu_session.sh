@@ -12,7 +12,7 @@
 # $OUT/extra.log.
 source "$(dirname "$0")/gpu_common.sh"
 CAP=${TEST_CAP:-220}
-XR=0; [ -f "$ROOT/extra.tar" ] && XR=110  # seconds kept back for the extra tree's steps
+XR=0; [ -f "$ROOT/extra.tar" ] && XR=70  # seconds kept back for the extra tree's steps
 OPS=${OPS:-gwc_volume,concat_volume,soft_argmin,cost_volume} SHAPES=${SHAPES:+--shapes $SHAPES}
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 4 base &
@@ -39,7 +39,7 @@ PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --devi
 fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
 if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
   echo "=== extra $(date +%T)"
-  (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(( $(left 60) < 55 ? $(left 60) : 55 )) python -m pytest -q tests/test_ops.py -p no:cacheprovider \
+  (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(( $(left 40) < 35 ? $(left 40) : 35 )) python -m pytest -q tests/test_ops.py -p no:cacheprovider \
      --maxfail=10 -k "cuda and gwc_volume and not compile" 2>&1 | tail -15
    PYTHONPATH=/tmp/extra timeout $(left 15) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
      --no-reference --reps 30 --ops gwc_volume $SHAPES --out /tmp/res_extra 2>&1) > "$OUT/extra.log"
