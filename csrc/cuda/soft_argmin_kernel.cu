@@ -1,16 +1,15 @@
 // CUDA kernels of soft_argmin: a thread walks the disparity axis for kP consecutive pixels
 // of a plane (consecutive threads take consecutive pixel groups, so every load is
 // coalesced).  With kP = 4 (planes of a multiple of 4 pixels, aligned cost) one vector load
-// brings the four pixels' costs of a plane, and the four independent softmax chains keep
-// the thread's loads and exponentials overlapping.  The forward is a single pass with the
-// online soft-argmin of gwc_math.h; the backward reads the cost once more, using the saved
-// log-sum-exp and disparity.
+// brings the four pixels' costs of a plane.  The forward is a single pass with the online
+// soft-argmin of gwc_math.h, kSoftArgminChunk planes at a time: the chunk's loads are all
+// in flight together, then its kP * kSoftArgminChunk exponentials are independent.  The
+// backward reads the cost once more, using the saved log-sum-exp and disparity.
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
 
 #include <algorithm>
-#include <initializer_list>
 
 #include "../gwc_math.h"
 #include "../soft_argmin_host.h"
@@ -44,6 +43,27 @@ __device__ __forceinline__ void store_group(T* __restrict__ p, const T (&v)[kP])
   }
 }
 
+constexpr int kChunk = math::kSoftArgminChunk;
+
+// v[j][i] = c[(k0 + i) * plane + j], the costs of a chunk of planes (only the first n of them
+// when kTail; -inf pads the rest, which push_chunk gives weight 0).
+template <int kP, bool kTail, typename scalar_t, typename acc>
+__device__ __forceinline__ void load_chunk(const scalar_t* __restrict__ c, int64_t plane,
+                                           int64_t n, acc (&v)[kP][kChunk]) {
+#pragma unroll
+  for (int i = 0; i < kChunk; ++i) {
+    scalar_t t[kP];
+    if (!kTail || i < n) {
+      load_group<kP>(c + i * plane, t);
+#pragma unroll
+      for (int j = 0; j < kP; ++j) v[j][i] = acc(t[j]);
+    } else {
+#pragma unroll
+      for (int j = 0; j < kP; ++j) v[j][i] = acc(-INFINITY);
+    }
+  }
+}
+
 // stats (nullable): [2, pixels], log-sum-exp then disparity, in acc_t<scalar_t>.
 template <typename scalar_t, int kP>
 __global__ void __launch_bounds__(kThreads)
@@ -58,12 +78,17 @@ __global__ void __launch_bounds__(kThreads)
     math::SoftArgminState<acc> s[kP];
 #pragma unroll
     for (int j = 0; j < kP; ++j) s[j].init();
-#pragma unroll 4
-    for (int64_t k = 0; k < D; ++k) {
-      scalar_t v[kP];
-      load_group<kP>(c + k * plane, v);
+    acc v[kP][kChunk];
+    int64_t k0 = 0;
+    for (; k0 + kChunk <= D; k0 += kChunk) {
+      load_chunk<kP, false>(c + k0 * plane, plane, kChunk, v);
 #pragma unroll
-      for (int j = 0; j < kP; ++j) s[j].push(acc(v[j]), acc(k));
+      for (int j = 0; j < kP; ++j) s[j].push_chunk(v[j], acc(k0));
+    }
+    if (k0 < D) {
+      load_chunk<kP, true>(c + k0 * plane, plane, D - k0, v);
+#pragma unroll
+      for (int j = 0; j < kP; ++j) s[j].push_chunk(v[j], acc(k0));
     }
     scalar_t out[kP];
     acc lse[kP], d[kP];
@@ -112,14 +137,6 @@ __global__ void __launch_bounds__(kThreads)
   }
 }
 
-// Four pixels per thread when every plane starts 4-element aligned in all the tensors.
-bool four_wide(int64_t plane, std::initializer_list<const void*> ptrs, size_t elem) {
-  if (plane % 4 != 0) return false;
-  for (const void* q : ptrs)
-    if (reinterpret_cast<uintptr_t>(q) % (4 * elem) != 0) return false;
-  return true;
-}
-
 unsigned pixel_blocks(int64_t threads) {
   // Grid-stride loops cover any remainder: cap the grid well inside its limit.
   return static_cast<unsigned>(std::min<int64_t>(cuda::ceil_div(threads, kThreads), 1 << 20));
@@ -140,8 +157,8 @@ void SoftArgminKernels<Backend::kCUDA>::forward(const at::Tensor& cost, at::Tens
         const scalar_t* c = cost.const_data_ptr<scalar_t>();
         scalar_t* d = disp.mutable_data_ptr<scalar_t>();
         acc* st = stats.defined() ? stats.mutable_data_ptr<acc>() : nullptr;
-        if (four_wide(H * W, {c, d}, sizeof(scalar_t)) &&
-            (st == nullptr || four_wide(H * W, {st}, sizeof(acc))))
+        if (cuda::rows_aligned(H * W, 4, sizeof(scalar_t), {c, d}) &&
+            (st == nullptr || cuda::rows_aligned(H * W, 4, sizeof(acc), {st})))
           soft_argmin_forward_kernel<scalar_t, 4>
               <<<pixel_blocks(pixels / 4), kThreads, 0, stream>>>(c, d, st, pixels, D, H * W);
         else
@@ -165,7 +182,8 @@ void SoftArgminKernels<Backend::kCUDA>::backward(const at::Tensor& grad, const a
         const scalar_t* c = cost.const_data_ptr<scalar_t>();
         const acc* st = stats.const_data_ptr<acc>();
         scalar_t* gc = grad_cost.mutable_data_ptr<scalar_t>();
-        if (four_wide(H * W, {g, c, gc}, sizeof(scalar_t)) && four_wide(H * W, {st}, sizeof(acc)))
+        if (cuda::rows_aligned(H * W, 4, sizeof(scalar_t), {g, c, gc}) &&
+            cuda::rows_aligned(H * W, 4, sizeof(acc), {st}))
           soft_argmin_backward_kernel<scalar_t, 4>
               <<<pixel_blocks(pixels / 4), kThreads, 0, stream>>>(g, c, st, gc, pixels, D, H * W);
         else
