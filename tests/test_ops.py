@@ -41,7 +41,7 @@ SHAPES = [
     (2, 16, 3, 136, 50, 4),  # ... with two x tiles and two disparity blocks
     (1, 40, 2, 40, 13, 2),  # ... with C/G = 20
     (2, 8, 200, 16, 5, 2),  # more tiles than the CUDA forward's persistent grid has blocks
-    (1, 2, 2, 1030, 70, 1),  # W > 1024, D > 64: several x and d tiles of the concat forward
+    (1, 2, 2, 1030, 70, 1),  # W > 1024, D > 64: rows wider than a block's x tile, many planes
     (0, 4, 3, 6, 4, 2),  # B = 0
     (1, 4, 0, 6, 4, 2),  # H = 0
     (1, 4, 3, 0, 4, 2),  # W = 0

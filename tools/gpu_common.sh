@@ -6,8 +6,9 @@
 #                                  (a `timeout 0` would mean no limit)
 #   build DIR JOBS NAME [FLAGS]    the extension built in place in DIR, nvcc given FLAGS;
 #                                  log /tmp/build_NAME.log; fails with its first errors
-#   unpack_baseline                baseline.tar (a `git archive --prefix=base/` of an earlier
-#                                  commit), if it lies in the root, unpacked to /tmp/base
+#   unpack TAR DIR                 TAR (a `git archive --prefix=DIR/` of another commit), if it
+#                                  lies in the root, unpacked to /tmp/DIR
+#   unpack_baseline                unpack baseline.tar base: the earlier commit to compare with
 #   fused_rows LOG [WHICH]         the rows of a bench_ops.py log whose impl matches WHICH
 #                                  (default: fused), cut to shape, op, dtype, impl, pass,
 #                                  ms and % of floor
@@ -21,7 +22,8 @@ build() {
      > "/tmp/build_$3.log" 2>&1) && echo "built $3" \
     || { echo "BUILD FAILED $3"; grep -E "error" "/tmp/build_$3.log" | head -20; return 1; }
 }
-unpack_baseline() { [ -f "$ROOT/baseline.tar" ] && rm -rf /tmp/base && tar -xf "$ROOT/baseline.tar" -C /tmp; }
+unpack() { [ -f "$ROOT/$1" ] && rm -rf "/tmp/$2" && tar -xf "$ROOT/$1" -C /tmp; }
+unpack_baseline() { unpack baseline.tar base; }
 fused_rows() {
   grep -E " (${2:-fused}) " "$1" | grep -v "^|" | awk '{print $1, $6, $7, $8, $9, $10, $12}'
 }

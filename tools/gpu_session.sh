@@ -16,7 +16,7 @@ XR=0; [ -f "$ROOT/extra.tar" ] && XR=70  # seconds kept back for the extra tree'
 OPS=${OPS:-gwc_volume,concat_volume,soft_argmin,cost_volume} SHAPES=${SHAPES:+--shapes $SHAPES}
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 4 base &
-[ -f "$ROOT/extra.tar" ] && rm -rf /tmp/extra && tar -xf "$ROOT/extra.tar" -C /tmp && build /tmp/extra 4 extra &
+unpack extra.tar extra && build /tmp/extra 4 extra &
 build "$ROOT" 12 main || exit 1
 echo "=== test $(date +%T)"
 t=$(left 40)
