@@ -67,14 +67,34 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
+# Scratch that flush_l2 writes, per device.
+_FLUSH: dict[str, torch.Tensor] = {}
+
+
+def flush_l2(device: str) -> None:
+    """Writes a buffer of twice the GPU's L2 (at least 256 MB), as triton.testing.do_bench
+    does before each run: the timed op then reads its inputs from device memory, as the
+    floors count them, and the GPU is busy while the host dispatches and launches the op, so
+    that host time (which a model's stream hides behind earlier kernels) stays out of the
+    timing.  The flush leaves the L2 full of dirty lines that the op writes back, as the
+    op's own previous run would."""
+    buf = _FLUSH.get(device)
+    if buf is None:
+        size = max(2 * torch.cuda.get_device_properties(device).L2_cache_size, 256 << 20)
+        buf = _FLUSH[device] = torch.empty(size, dtype=torch.uint8, device=device)
+    buf.zero_()
+
+
 def median_time(fn, device: str, reps: int, warmup: int) -> float:
-    """Median seconds of fn() over reps runs, after warmup runs."""
+    """Median seconds of fn() over reps runs, after warmup runs; on CUDA each run is timed
+    with events after flush_l2."""
     for _ in range(warmup):
         fn()
     sync(device)
     times = []
     for _ in range(reps):
         if device == "cuda":
+            flush_l2(device)
             start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
             start.record()
             fn()

@@ -9,10 +9,12 @@
 # tests, default 220), OPS and SHAPES (bench_ops.py lists).  Where extra.tar (a `git archive
 # --prefix=extra/` of a second candidate) lies in the root too, it is built beside them and,
 # after the compile rows, its gwc_volume CUDA tests and fused gwc_volume rows go to
-# $OUT/extra.log.
+# $OUT/extra.log; EXTRA_RUN (a shell command run in the built extra tree, given EXTRA_S
+# seconds, default 70, as $1) replaces those two steps.  COMPILE_ROWS=0 skips the reference and
+# compile rows.
 source "$(dirname "$0")/gpu_common.sh"
 CAP=${TEST_CAP:-220}
-XR=0; [ -f "$ROOT/extra.tar" ] && XR=70  # seconds kept back for the extra tree's steps
+XR=0; [ -f "$ROOT/extra.tar" ] && XR=${EXTRA_S:-70}  # seconds kept back for the extra tree's steps
 OPS=${OPS:-gwc_volume,concat_volume,soft_argmin,cost_volume} SHAPES=${SHAPES:+--shapes $SHAPES}
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 4 base &
@@ -20,7 +22,7 @@ unpack extra.tar extra && build /tmp/extra 4 extra &
 build "$ROOT" 12 main || exit 1
 echo "=== test $(date +%T)"
 t=$(left 40)
-PYTHONPATH=$ROOT timeout $(( t < CAP ? t : CAP )) python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
+PYTHONPATH=$ROOT timeout $(( t < CAP ? t : CAP )) python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py tests/test_ops.py \
   -p no:cacheprovider --maxfail=30 ${TEST_K:+-k "$TEST_K"} 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -4
 echo "=== bench $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left $(( 150 + XR ))) python bench/bench_ops.py --device cuda --no-compile --no-reference --reps 30 \
@@ -33,17 +35,25 @@ if ls /tmp/base/gwc_ops/_C*.so > /dev/null 2>&1; then
      --no-reference --reps 30 --ops $OPS $SHAPES --out /tmp/res_base > "$OUT/bench_base.log" 2>&1)
   fused_rows "$OUT/bench_base.log"
 fi
-echo "=== reference and compile $(date +%T)"
-PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --device cuda --reps 20 --dtypes float32 \
-  --shapes sceneflow --ops gwc_volume,concat_volume,soft_argmin --out "$OUT/compile" > "$OUT/bench_compile.log" 2>&1
-fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
+if [ "${COMPILE_ROWS:-1}" = 1 ]; then
+  echo "=== reference and compile $(date +%T)"
+  PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --device cuda --reps 20 --dtypes float32 \
+    --shapes sceneflow --ops gwc_volume,concat_volume,soft_argmin --out "$OUT/compile" > "$OUT/bench_compile.log" 2>&1
+  fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
+fi
 if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
   echo "=== extra $(date +%T)"
-  (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(( $(left 40) < 35 ? $(left 40) : 35 )) python -m pytest -q tests/test_ops.py -p no:cacheprovider \
-     --maxfail=10 -k "cuda and gwc_volume and not compile" 2>&1 | tail -15
-   PYTHONPATH=/tmp/extra timeout $(left 15) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
-     --no-reference --reps 30 --ops gwc_volume $SHAPES --out /tmp/res_extra 2>&1) > "$OUT/extra.log"
-  grep -E "passed|failed|error" "$OUT/extra.log" | tail -3; fused_rows "$OUT/extra.log"
+  if [ -n "${EXTRA_RUN:-}" ]; then
+    t=$(left 30)
+    (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $t bash -c "$EXTRA_RUN" _ $(( t - 5 )) 2>&1) > "$OUT/extra.log"
+    tail -c 4000 "$OUT/extra.log"
+  else
+    (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(( $(left 40) < 35 ? $(left 40) : 35 )) python -m pytest -q tests/test_ops.py -p no:cacheprovider \
+       --maxfail=10 -k "cuda and gwc_volume and not compile" 2>&1 | tail -15
+     PYTHONPATH=/tmp/extra timeout $(left 15) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
+       --no-reference --reps 30 --ops gwc_volume $SHAPES --out /tmp/res_extra 2>&1) > "$OUT/extra.log"
+    grep -E "passed|failed|error" "$OUT/extra.log" | tail -3; fused_rows "$OUT/extra.log"
+  fi
 fi
 echo "=== profile $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left 3) python tools/profile_steps.py > "$OUT/profile.txt" 2>&1
