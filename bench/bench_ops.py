@@ -85,16 +85,18 @@ def flush_l2(device: str) -> None:
     buf.zero_()
 
 
-def median_time(fn, device: str, reps: int, warmup: int) -> float:
+def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True) -> float:
     """Median seconds of fn() over reps runs, after warmup runs; on CUDA each run is timed
-    with events after flush_l2."""
+    with events, after flush_l2 unless flush is False (an idle GPU: the host's launch is
+    timed too, which only a comparison of the two methods wants)."""
     for _ in range(warmup):
         fn()
     sync(device)
     times = []
     for _ in range(reps):
         if device == "cuda":
-            flush_l2(device)
+            if flush:
+                flush_l2(device)
             start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
             start.record()
             fn()
