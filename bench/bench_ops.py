@@ -74,10 +74,8 @@ _FLUSH: dict[str, torch.Tensor] = {}
 def flush_l2(device: str) -> None:
     """Writes a buffer of twice the GPU's L2 (at least 256 MB), as triton.testing.do_bench
     does before each run: the timed op then reads its inputs from device memory, as the
-    floors count them, and the GPU is busy while the host dispatches and launches the op, so
-    that host time (which a model's stream hides behind earlier kernels) stays out of the
-    timing.  The flush leaves the L2 full of dirty lines that the op writes back, as the
-    op's own previous run would."""
+    floors count them.  The flush leaves the L2 full of dirty lines that the op writes back,
+    as the op's own previous run would."""
     buf = _FLUSH.get(device)
     if buf is None:
         size = max(2 * torch.cuda.get_device_properties(device).L2_cache_size, 256 << 20)
@@ -87,8 +85,8 @@ def flush_l2(device: str) -> None:
 
 def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True) -> float:
     """Median seconds of fn() over reps runs, after warmup runs; on CUDA each run is timed
-    with events, after flush_l2 unless flush is False (an idle GPU: the host's launch is
-    timed too, which only a comparison of the two methods wants)."""
+    with events, queued behind a spin kernel and flush_l2 unless flush is False (an idle
+    GPU: the host's launch is timed too, which only a comparison of the two methods wants)."""
     for _ in range(warmup):
         fn()
     sync(device)
@@ -96,6 +94,11 @@ def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True) -> 
     for _ in range(reps):
         if device == "cuda":
             if flush:
+                # A ~1 ms spin first keeps the GPU busy while the host queues the flush, the
+                # events and every kernel of fn, so the events time the GPU alone: the flush
+                # by itself (~60 us on an H200) hid less than the host time of a fwd+bwd
+                # through autograd, whose rows then varied up to 4x between runs.
+                torch.cuda._sleep(2_000_000)
                 flush_l2(device)
             start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
             start.record()

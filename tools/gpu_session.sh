@@ -11,7 +11,9 @@
 # after the compile rows, its gwc_volume CUDA tests and fused gwc_volume rows go to
 # $OUT/extra.log; EXTRA_RUN (a shell command run in the built extra tree, given EXTRA_S
 # seconds, default 70, as $1) replaces those two steps.  COMPILE_ROWS=0 skips the reference and
-# compile rows.
+# compile rows; COMPILE_RUNS lists them as SHAPES:DTYPES:OPS words (bench_ops.py lists, one
+# process each, default sceneflow:float32:gwc_volume,concat_volume,soft_argmin), merged
+# into one JSON.
 source "$(dirname "$0")/gpu_common.sh"
 CAP=${TEST_CAP:-220}
 XR=0; [ -f "$ROOT/extra.tar" ] && XR=${EXTRA_S:-70}  # seconds kept back for the extra tree's steps
@@ -37,9 +39,15 @@ if ls /tmp/base/gwc_ops/_C*.so > /dev/null 2>&1; then
 fi
 if [ "${COMPILE_ROWS:-1}" = 1 ]; then
   echo "=== reference and compile $(date +%T)"
-  PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --device cuda --reps 20 --dtypes float32 \
-    --shapes sceneflow --ops gwc_volume,concat_volume,soft_argmin --out "$OUT/compile" > "$OUT/bench_compile.log" 2>&1
+  i=0
+  for run in ${COMPILE_RUNS:-sceneflow:float32:gwc_volume,concat_volume,soft_argmin}; do
+    IFS=: read -r shapes dtypes ops <<< "$run"
+    i=$(( i + 1 ))
+    PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --device cuda --reps 20 --dtypes $dtypes \
+      --shapes $shapes --ops $ops --out /tmp/compile_$i >> "$OUT/bench_compile.log" 2>&1
+  done
   fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
+  python tools/merge_results.py "$OUT/compile" /tmp/compile_*/ops_*.json
 fi
 if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
   echo "=== extra $(date +%T)"
