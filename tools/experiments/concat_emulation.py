@@ -1,0 +1,139 @@
+"""NumPy emulation of the thread index logic of the concat_volume CUDA kernels in
+gwc_concat_kernels.patch (issue 3), for checking that logic on a machine without a GPU.
+
+Each emulated thread does what the kernel's thread does, in the same order: the same
+vector starts, the same choice between the aligned, funnel-shifted and term-by-term paths,
+the same loop bounds.  The alignment and in-row claims of the kernel's comments are
+asserted, and both paths are compared exactly (integer-valued inputs) with the formula.
+Not a test of the kernels themselves: that needs the GPU.  Run: python concat_emulation.py
+"""
+import itertools
+
+import numpy as np
+
+THREADS, UNROLL = 256, 4  # kFwdThreads, kFwdUnroll
+
+
+def forward(l, r, D, N, aligned):
+    """concat_forward_kernel: l, r [B, C, H, W] -> [B, 2C, D, H, W]."""
+    B, C, H, W = l.shape
+    HW = H * W
+    out = np.full((B, 2 * C, D, H, W), np.nan)
+    of, lf, rf = out.reshape(-1), l.reshape(-1), r.reshape(-1)
+    chunks = -(-HW // (N * UNROLL * THREADS))
+    for plane in range(B * 2 * C * D):
+        q1, d = divmod(plane, D)
+        b, ch = divmod(q1, 2 * C)
+        is_left = ch < C
+        shift, x0 = (0 if is_left else d), min(d, W)
+        sf = lf if is_left else rf
+        src = (b * C + (ch if is_left else ch - C)) * HW
+        o = ((b * 2 * C + ch) * D + d) * HW
+        for chunk, t in itertools.product(range(chunks), range(THREADS)):
+            first = (chunk * UNROLL * THREADS + t) * N
+            ps = [first + u * THREADS * N for u in range(UNROLL)]
+            if aligned:
+                sh = (N - shift % N) % N
+                vals = []
+                for p in ps:
+                    if p >= HW:
+                        break
+                    x, q = p % W, src + p - shift
+                    if x >= x0 and sh == 0:
+                        assert q % N == 0
+                        v = sf[q:q + N]
+                    elif x >= x0:
+                        a = q - sh
+                        assert a % N == 0 and (a - src) // W == (q - src) // W
+                        assert (a + 2 * N - 1 - src) // W == (q - src) // W
+                        v = sf[a:a + 2 * N][sh:sh + N]
+                    else:
+                        v = np.array([sf[q + j] if x + j >= x0 else 0.0 for j in range(N)])
+                    vals.append((p, v))
+                for p, v in vals:
+                    assert (o + p) % N == 0
+                    of[o + p:o + p + N] = v
+            else:
+                for p, j in itertools.product(ps, range(N)):
+                    if p + j < HW:
+                        of[o + p + j] = sf[src + p + j - shift] if (p + j) % W >= x0 else 0.0
+    return out
+
+
+def backward(g, N, aligned):
+    """concat_backward_kernel: g [B, 2C, D, H, W] -> grad_left, grad_right [B, C, H, W]."""
+    B, C2, D, H, W = g.shape
+    C, plane = C2 // 2, H * W
+    gf = g.reshape(-1)
+    out_l, out_r = np.full((B, C, H, W), np.nan), np.full((B, C, H, W), np.nan)
+    for row in range(B * C * H):
+        q1, y = divmod(row, H)
+        b, c = divmod(q1, C)
+        gl = ((b * C2 + c) * D * H + y) * W
+        gr = ((b * C2 + C + c) * D * H + y) * W
+        for x in range(0, W, N):
+            sl, sr = [0.0] * N, [0.0] * N
+            nl, nr, dl, dr = min(D, x + N), min(D, W - x), 0, 0
+            if aligned:
+                for dl in range(min(D, x + 1)):
+                    p = gl + dl * plane + x
+                    assert p % N == 0
+                    for j in range(N):
+                        sl[j] += gf[p + j]
+                dl = min(D, x + 1)
+                while dr + N <= min(D, W - x - N + 1):
+                    for k in range(N):
+                        p = gr + (dr + k) * plane + x + dr  # aligned; terms start k past it
+                        row_start = gr + (dr + k) * plane
+                        assert p % N == 0 and p + (2 * N if k else N) - 1 - row_start < W
+                        for j in range(N):
+                            sr[j] += gf[p + j + k]
+                    dr += N
+            for dl in range(dl, nl):
+                for j in range(N):
+                    if dl <= x + j < W:
+                        sl[j] += gf[gl + dl * plane + x + j]
+            for dr in range(dr, nr):
+                for j in range(N):
+                    if x + j + dr < W:
+                        sr[j] += gf[gr + dr * plane + x + j + dr]
+            for j in range(min(N, W - x)):
+                out_l[b, c, y, x + j], out_r[b, c, y, x + j] = sl[j], sr[j]
+    return out_l, out_r
+
+
+def forward_formula(l, r, D):
+    B, C, H, W = l.shape
+    out = np.zeros((B, 2 * C, D, H, W))
+    for d in range(min(D, W)):
+        out[:, :C, d, :, d:] = l[..., d:]
+        out[:, C:, d, :, d:] = r[..., :W - d]
+    return out
+
+
+def backward_formula(g):
+    B, C2, D, H, W = g.shape
+    C = C2 // 2
+    gl, gr = np.zeros((B, C, H, W)), np.zeros((B, C, H, W))
+    for d in range(min(D, W)):
+        gl[..., d:] += g[:, :C, d, :, d:]
+        gr[..., :W - d] += g[:, C:, d, :, d:]
+    return gl, gr
+
+
+# (B, C, H, W, D, N): N = 16 / element size (4 fp32, 8 half types, 2 fp64).
+SHAPES = [(1, 2, 3, 8, 5, 4), (2, 3, 5, 16, 13, 8), (1, 1, 2, 4, 9, 4), (1, 2, 40, 128, 6, 4),
+          (1, 1, 9, 24, 30, 8), (2, 1, 3, 6, 7, 2), (1, 2, 3, 7, 5, 4), (1, 1, 1, 1, 3, 4),
+          (1, 2, 5, 3, 4, 8), (1, 1, 2, 32, 30, 8), (1, 1, 2, 12, 12, 4)]
+
+if __name__ == "__main__":
+    rng = np.random.default_rng(0)
+    for B, C, H, W, D, N in SHAPES:
+        l, r = (rng.integers(-8, 8, (B, C, H, W)).astype(float) for _ in range(2))
+        g = rng.integers(-8, 8, (B, 2 * C, D, H, W)).astype(float)
+        want_fwd, want_bwd = forward_formula(l, r, D), backward_formula(g)
+        for aligned in ([True, False] if W % N == 0 else [False]):
+            assert np.array_equal(forward(l, r, D, N, aligned), want_fwd), (B, C, H, W, D, N)
+            got = backward(g, N, aligned)
+            assert all(np.array_equal(a, b) for a, b in zip(got, want_bwd)), (B, C, H, W, D, N)
+        print(f"B{B} C{C} H{H} W{W} D{D} N{N}: ok")
