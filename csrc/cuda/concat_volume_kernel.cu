@@ -1,15 +1,15 @@
-// CUDA kernels of concat_volume.  The forward is a copy, one warp per output row
-// (b, channel, d, y): each lane writes four consecutive x with one vector store, and loads
-// all of its values before it stores any, so a warp has its whole row in flight.  The
-// backward gives each thread four consecutive input-gradient elements of one row, each
-// summing its D planes in order: deterministic, no atomics, every gradient element read
-// once.  The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer
-// (cost_volume).
+// CUDA kernels of concat_volume.  The forward is a copy, one block per chunk of an output
+// plane (b, channel, d): each thread moves 16-byte vectors and loads all of its values
+// before it stores any.  The backward gives each thread 16 bytes of consecutive
+// input-gradient elements of one row, each summing its D planes in order: deterministic,
+// no atomics, every gradient element read once.  The volume may be a channel slice of a larger
+// [B, Ctot, D, H, W] buffer (cost_volume).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
 
 #include <algorithm>
+#include <utility>
 
 #include "../gwc_math.h"
 #include "../volume_kernels.h"
@@ -20,72 +20,169 @@ namespace {
 
 using math::acc_t;
 
+// The backward's blocks: kLanes threads along x by kRowsPerBlock rows.
 constexpr int kLanes = 32;
 constexpr int kRowsPerBlock = 8;
-constexpr int kVec = 4;     // consecutive x per lane
-constexpr int kUnroll = 2;  // vectors per lane loaded before the first store
 
-// Four consecutive elements p[0..4), each read only where valid[j]; one vector load when
-// all four are needed and p is aligned for it.
+// Forward: a block copies one chunk of one output plane (b, ch, d) of H * W elements.  The
+// plane is the source plane (left or right feature map, channel ch mod C) shifted right by
+// s = 0 (left) or d (right), with zeros at x < d in both halves, so a plane is one flat
+// copy and consecutive rows need no index decoding of their own.  Each thread loads
+// kFwdUnroll vectors of kN = 16 / sizeof(scalar_t) elements (16 bytes) before it stores
+// any, which keeps four loads in flight per thread however short the rows are (with one
+// warp per row, the W = 128 rows of the train shape left one: 51% of the floor on an H200).
+constexpr int kFwdThreads = 256;
+constexpr int kFwdUnroll = 4;
+
 template <typename T>
-__device__ __forceinline__ void load4_masked(const T* p, const bool (&valid)[kVec], T (&v)[kVec]) {
-  if (valid[0] && valid[kVec - 1] && reinterpret_cast<uintptr_t>(p) % sizeof(cuda::Vec4<T>) == 0) {
-    cuda::load4(p, v);
-  } else {
+constexpr int kN = 16 / sizeof(T) < 2 ? 2 : 16 / sizeof(T);
+
+template <typename T>
+struct alignas(kN<T> * sizeof(T)) VecN {
+  T v[kN<T>];
+};
+
+// Elements [S, S + kN) of the concatenation a ++ b, for a compile-time S in [0, kN): with
+// the shift known, no element is indexed at run time (which would put a, b and the result
+// in local memory).
+template <int S, typename T>
+__device__ __forceinline__ VecN<T> shifted(const VecN<T>& a, const VecN<T>& b) {
+  VecN<T> r;
 #pragma unroll
-    for (int j = 0; j < kVec; ++j) v[j] = valid[j] ? p[j] : T(0);
+  for (int j = 0; j < kN<T>; ++j) r.v[j] = j + S < kN<T> ? a.v[j + S] : b.v[j + S - kN<T>];
+  return r;
+}
+
+// r = shifted<s>(a, b) for a runtime s in [1, kN): one compile-time case per shift.
+template <typename T, int S = 1>
+__device__ __forceinline__ void funnel(int s, const VecN<T>& a, const VecN<T>& b, VecN<T>& r) {
+  if (s == S) {
+    r = shifted<S>(a, b);
+  } else if constexpr (S + 1 < kN<T>) {
+    funnel<T, S + 1>(s, a, b, r);
   }
 }
 
-template <typename scalar_t>
-__global__ void __launch_bounds__(kLanes* kRowsPerBlock)
+// kAligned: W % kN == 0 and every base pointer 16-byte aligned, so that each vector lies in
+// one row and every output vector (and every source vector of an unshifted plane) can be
+// moved with one aligned access.  Otherwise each element is placed on its own.
+template <typename scalar_t, bool kAligned>
+__global__ void __launch_bounds__(kFwdThreads)
     concat_forward_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
-                          scalar_t* __restrict__ out, uint32_t rows, int64_t C, int64_t W,
-                          int64_t out_channels, int64_t offset, cuda::IntDivider div_H,
+                          scalar_t* __restrict__ out, int64_t C, uint32_t plane_elems,
+                          int64_t out_channels, int64_t offset, cuda::IntDivider div_W,
                           cuda::IntDivider div_D, cuda::IntDivider div_2C) {
-  // row = ((b * 2C + ch) * D + d) * H + y
-  const uint32_t row = blockIdx.x * kRowsPerBlock + threadIdx.y;
-  if (row >= rows) return;
-  const uint32_t q1 = div_H.div(row), q2 = div_D.div(q1), q3 = div_2C.div(q2);
-  const int64_t H = div_H.divisor, D = div_D.divisor;
-  const int64_t y = row - q1 * div_H.divisor;
-  const int64_t d = q1 - q2 * div_D.divisor;
-  const int64_t ch = q2 - q3 * div_2C.divisor;
-  const int64_t b = q3;
+  constexpr int N = kN<scalar_t>;
+  using Vec = VecN<scalar_t>;
+  // plane = (b * 2C + ch) * D + d; blockIdx.y is the chunk of the plane.
+  const uint32_t plane = blockIdx.x;
+  const uint32_t q1 = div_D.div(plane), q2 = div_2C.div(q1);
+  const int64_t D = div_D.divisor, W = div_W.divisor;
+  const int64_t d = plane - q1 * div_D.divisor;
+  const int64_t ch = q1 - q2 * div_2C.divisor;
+  const int64_t b = q2;
   const bool is_left = ch < C;
-  const scalar_t* src = (is_left ? left : right) + ((b * C + (is_left ? ch : ch - C)) * H + y) * W;
   const int64_t shift = is_left ? 0 : d;  // right half: out[x] = right[x - d]
   const int64_t x0 = math::first_valid_x(d, W);
-  scalar_t* o = out + (((b * out_channels + offset + ch) * D + d) * H + y) * W;
-  for (int64_t xb = kVec * threadIdx.x; xb < W; xb += kVec * kLanes * kUnroll) {
-    scalar_t v[kUnroll][kVec];
+  const scalar_t* src =
+      (is_left ? left : right) + (b * C + (is_left ? ch : ch - C)) * int64_t(plane_elems);
+  scalar_t* o = out + ((b * out_channels + offset + ch) * D + d) * int64_t(plane_elems);
+  const uint32_t first = (blockIdx.y * kFwdUnroll * kFwdThreads + threadIdx.x) * N;
+
+  if constexpr (kAligned) {
+    // The source vector q[0, N) begins sh elements into an aligned vector (the same sh for
+    // the whole block).
+    const int sh = static_cast<int>((N - shift % N) % N);
+    Vec v[kFwdUnroll];
 #pragma unroll
-    for (int u = 0; u < kUnroll; ++u) {
-      const int64_t x = xb + u * kVec * kLanes;
-      bool valid[kVec];
+    for (int u = 0; u < kFwdUnroll; ++u) {
+      const uint32_t p = first + u * kFwdThreads * N;
+      if (p >= plane_elems) break;
+      const int64_t x = p - div_W.div(p) * W;
+      const scalar_t* q = src + p - shift;
+      if (x >= x0 && sh == 0) {
+        v[u] = *reinterpret_cast<const Vec*>(q);
+      } else if (x >= x0) {
+        // Both aligned vectors around q lie in q's row: rows begin and end at multiples of
+        // N, the first vector holds q[0] (x - d >= 0) and the second begins at q + N - sh,
+        // before q's last element.
+        const Vec* a = reinterpret_cast<const Vec*>(q - sh);
+        funnel<scalar_t>(sh, a[0], a[1], v[u]);
+      } else {
 #pragma unroll
-      for (int j = 0; j < kVec; ++j) valid[j] = x + j >= x0 && x + j < W;
-      load4_masked(src + x - shift, valid, v[u]);
+        for (int j = 0; j < N; ++j) v[u].v[j] = x + j >= x0 ? q[j] : scalar_t(0);
+      }
     }
 #pragma unroll
-    for (int u = 0; u < kUnroll; ++u) {
-      const int64_t x = xb + u * kVec * kLanes;
-      if (x < W) cuda::store4(o + x, v[u], x, W);
+    for (int u = 0; u < kFwdUnroll; ++u) {
+      const uint32_t p = first + u * kFwdThreads * N;
+      if (p >= plane_elems) break;
+      // Streaming stores: the volume is written once and is several times L2.
+      cuda::store_streaming(reinterpret_cast<Vec*>(o + p), v[u]);
     }
+  } else {
+    scalar_t v[kFwdUnroll][N];
+#pragma unroll
+    for (int u = 0; u < kFwdUnroll; ++u)
+#pragma unroll
+      for (int j = 0; j < N; ++j) {
+        const uint32_t p = first + u * kFwdThreads * N + j;
+        const bool valid = p < plane_elems && p - div_W.div(p) * W >= x0;
+        v[u][j] = valid ? src[p - shift] : scalar_t(0);
+      }
+#pragma unroll
+    for (int u = 0; u < kFwdUnroll; ++u)
+#pragma unroll
+      for (int j = 0; j < N; ++j) {
+        const uint32_t p = first + u * kFwdThreads * N + j;
+        if (p < plane_elems) o[p] = v[u][j];
+      }
   }
 }
 
-// Row (b * C + c) * H + y of both input gradients; a thread takes four consecutive x, a
-// block kRowsPerBlock rows and kLanes * kVec x.
+// Plane S of a group of the backward's right half: s[j] += p[S + j] for j in [0, kN), where
+// p is aligned; one aligned vector for S = 0, else the funnel of two.
+template <int S, typename T>
+__device__ __forceinline__ void add_shifted(const T* p, acc_t<T> (&s)[kN<T>]) {
+  const VecN<T>* a = reinterpret_cast<const VecN<T>*>(p);
+  VecN<T> v;
+  if constexpr (S == 0) {
+    v = a[0];
+  } else {
+    v = shifted<S>(a[0], a[1]);
+  }
+#pragma unroll
+  for (int j = 0; j < kN<T>; ++j) s[j] += acc_t<T>(v.v[j]);
+}
+
+// kN planes d0 + k of the right half, k = 0..kN-1, for a d0 that is a multiple of kN: the
+// terms q[d][x + j + d] of plane d0 + k begin k elements past the aligned address
+// q + (d0 + k) * plane + x + d0.
+template <typename T, int... K>
+__device__ __forceinline__ void add_right_group(const T* p, int64_t plane, acc_t<T> (&s)[kN<T>],
+                                                std::integer_sequence<int, K...>) {
+  (add_shifted<K>(p + K * plane, s), ...);
+}
+
+// Row (b * C + c) * H + y of both input gradients; a thread takes kN consecutive x (16
+// bytes), a block kRowsPerBlock rows and kLanes * kN x.
 //   grad_left[x]  = sum_{d <= x} grad[c][d][x]
 //   grad_right[x] = sum_{x + d < W} grad[C + c][d][x + d]
-template <typename scalar_t>
+// Each sum runs over d in increasing order.  kAligned (W % kN == 0, base pointers 16-byte
+// aligned): whole-vector loads of the planes in which all kN terms are in the image.  The
+// right half's terms of plane d start d elements past the thread's x, so its planes are
+// taken kN at a time, each read as two aligned vectors funnel-shifted by a compile-time
+// amount (with one warp per row and scalar loads there, the bf16 backward took as long
+// as the fp32 one on an H200).
+template <typename scalar_t, bool kAligned>
 __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
     concat_backward_kernel(const scalar_t* __restrict__ grad, scalar_t* __restrict__ grad_left,
                            scalar_t* __restrict__ grad_right, uint32_t rows, int64_t D,
                            int64_t W, int64_t grad_channels, int64_t offset,
                            cuda::IntDivider div_H, cuda::IntDivider div_C) {
   using acc = acc_t<scalar_t>;
+  constexpr int N = kN<scalar_t>;
+  using Vec = VecN<scalar_t>;
   // row = (b * C + c) * H + y
   const uint32_t row = blockIdx.x * kRowsPerBlock + threadIdx.y;
   if (row >= rows) return;
@@ -97,47 +194,66 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
   const int64_t plane = H * W;
   const scalar_t* gl = grad + ((b * grad_channels + offset + c) * D * H + y) * W;
   const scalar_t* gr = grad + ((b * grad_channels + offset + C + c) * D * H + y) * W;
-  const int64_t x = (int64_t(blockIdx.y) * kLanes + threadIdx.x) * kVec;
+  const int64_t x = (int64_t(blockIdx.y) * kLanes + threadIdx.x) * N;
   if (x >= W) return;
-  acc sl[kVec], sr[kVec];
+  acc sl[N], sr[N];
 #pragma unroll
-  for (int j = 0; j < kVec; ++j) sl[j] = sr[j] = acc(0);
-  const int64_t nl = std::min(D, x + kVec);  // planes with d <= x + j for some j
-  const int64_t nr = std::min(D, W - x);     // planes with x + j + d < W for some j
+  for (int j = 0; j < N; ++j) sl[j] = sr[j] = acc(0);
+  const int64_t nl = std::min(D, x + N);  // planes with d <= x + j for some j
+  const int64_t nr = std::min(D, W - x);  // planes with x + j + d < W for some j
+  int64_t dl = 0, dr = 0;                 // the planes done so far
+  if constexpr (kAligned) {
+    // Left: all N terms of plane d are in the image for d <= x.
+    const int64_t nl_full = std::min(D, x + 1);
 #pragma unroll 4
-  for (int64_t d = 0; d < nl; ++d) {
-    bool valid[kVec];
+    for (; dl < nl_full; ++dl) {
+      const Vec v = *reinterpret_cast<const Vec*>(gl + dl * plane + x);
 #pragma unroll
-    for (int j = 0; j < kVec; ++j) valid[j] = x + j >= d && x + j < W;
-    scalar_t v[kVec];
-    load4_masked(gl + d * plane + x, valid, v);
-#pragma unroll
-    for (int j = 0; j < kVec; ++j) sl[j] += acc(v[j]);
+      for (int j = 0; j < N; ++j) sl[j] += acc(v.v[j]);
+    }
+    // Right: all N terms of plane d are in the image for d < W - x - N + 1.
+    const int64_t nr_full = std::min(D, W - x - N + 1);
+    for (; dr + N <= nr_full; dr += N)
+      add_right_group(gr + dr * plane + x + dr, plane, sr, std::make_integer_sequence<int, N>{});
   }
+  // The remaining planes, term by term.
+  for (; dl < nl; ++dl)
+#pragma unroll
+    for (int j = 0; j < N; ++j)
+      if (x + j >= dl && x + j < W) sl[j] += acc(gl[dl * plane + x + j]);
 #pragma unroll 4
-  for (int64_t d = 0; d < nr; ++d) {
-    const scalar_t* p = gr + d * plane + x + d;
+  for (; dr < nr; ++dr)
 #pragma unroll
-    for (int j = 0; j < kVec; ++j)
-      if (x + j + d < W) sr[j] += acc(p[j]);
-  }
-  scalar_t vl[kVec], vr[kVec];
+    for (int j = 0; j < N; ++j)
+      if (x + j + dr < W) sr[j] += acc(gr[dr * plane + x + j + dr]);
+  scalar_t* ol = grad_left + int64_t(row) * W + x;
+  scalar_t* orr = grad_right + int64_t(row) * W + x;
+  if constexpr (kAligned) {
+    Vec vl, vr;
 #pragma unroll
-  for (int j = 0; j < kVec; ++j) {
-    vl[j] = static_cast<scalar_t>(sl[j]);
-    vr[j] = static_cast<scalar_t>(sr[j]);
+    for (int j = 0; j < N; ++j) {
+      vl.v[j] = static_cast<scalar_t>(sl[j]);
+      vr.v[j] = static_cast<scalar_t>(sr[j]);
+    }
+    *reinterpret_cast<Vec*>(ol) = vl;
+    *reinterpret_cast<Vec*>(orr) = vr;
+  } else {
+#pragma unroll
+    for (int j = 0; j < N; ++j)
+      if (x + j < W) {
+        ol[j] = static_cast<scalar_t>(sl[j]);
+        orr[j] = static_cast<scalar_t>(sr[j]);
+      }
   }
-  cuda::store4(grad_left + int64_t(row) * W + x, vl, x, W);
-  cuda::store4(grad_right + int64_t(row) * W + x, vr, x, W);
 }
 
 // kRowsPerBlock rows per block along x; x_blocks blocks along each row.  Rows are 32-bit
 // indices (decoded with IntDivider).
-dim3 row_grid(const char* op, int64_t rows, int64_t x_blocks = 1) {
+dim3 row_grid(const char* op, int64_t rows, int64_t x_blocks) {
   TORCH_CHECK(rows < (int64_t(1) << 31), op, ": ", rows,
               " image rows exceed the CUDA kernel's 32-bit row index");
-  TORCH_CHECK(x_blocks <= 65535, op, ": width ", x_blocks * kLanes * kVec,
-              " exceeds the CUDA grid limit");
+  TORCH_CHECK(x_blocks <= 65535, op, ": width exceeds the CUDA grid limit (", x_blocks,
+              " blocks along a row)");
   return dim3(static_cast<unsigned>(cuda::ceil_div(rows, kRowsPerBlock)),
               static_cast<unsigned>(x_blocks));
 }
@@ -150,18 +266,30 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_into(
     int64_t channel_offset) {
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   if (l.numel() == 0) return;
-  const int64_t rows = B * 2 * C * max_disp * H;
+  const int64_t planes = B * 2 * C * max_disp, plane_elems = H * W;
+  TORCH_CHECK(plane_elems < (int64_t(1) << 31), "concat_volume: H * W = ", plane_elems,
+              " exceeds the CUDA kernel's 32-bit index within an image");
+  TORCH_CHECK(planes < (int64_t(1) << 31), "concat_volume: B * 2C * max_disp = ", planes,
+              " exceeds the CUDA grid limit");
   const int64_t out_channels = out.size(1);
   c10::cuda::CUDAGuard guard(l.device());
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "concat_volume_cuda", [&] {
-        concat_forward_kernel<scalar_t>
-            <<<row_grid("concat_volume", rows), dim3(kLanes, kRowsPerBlock), 0, stream>>>(
-                l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-                out.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(rows), C, W,
-                out_channels, channel_offset, cuda::IntDivider(H), cuda::IntDivider(max_disp),
-                cuda::IntDivider(2 * C));
+        constexpr int N = kN<scalar_t>;
+        const int64_t chunks = cuda::ceil_div(plane_elems, int64_t(N) * kFwdUnroll * kFwdThreads);
+        TORCH_CHECK(chunks <= 65535, "concat_volume: H * W = ", plane_elems,
+                    " exceeds the CUDA grid limit");
+        const dim3 grid(static_cast<unsigned>(planes), static_cast<unsigned>(chunks));
+        const bool aligned = cuda::rows_aligned(W, N, sizeof(scalar_t),
+                                                {l.const_data_ptr(), r.const_data_ptr(), out.const_data_ptr()});
+        auto kernel = aligned ? concat_forward_kernel<scalar_t, true>
+                              : concat_forward_kernel<scalar_t, false>;
+        kernel<<<grid, kFwdThreads, 0, stream>>>(
+            l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+            out.mutable_data_ptr<scalar_t>(), C, static_cast<uint32_t>(plane_elems),
+            out_channels, channel_offset, cuda::IntDivider(W), cuda::IntDivider(max_disp),
+            cuda::IntDivider(2 * C));
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
 }
@@ -179,12 +307,17 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_backward_from(
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, grad.scalar_type(), "concat_volume_backward_cuda", [&] {
-        concat_backward_kernel<scalar_t>
-            <<<row_grid("concat_volume_backward", rows, cuda::ceil_div(W, kLanes * kVec)),
-               dim3(kLanes, kRowsPerBlock), 0, stream>>>(grad.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
-                         grad_right.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(rows), D,
-                         W, grad_channels, channel_offset, cuda::IntDivider(H),
-                         cuda::IntDivider(C));
+        constexpr int N = kN<scalar_t>;
+        const bool aligned = cuda::rows_aligned(
+            W, N, sizeof(scalar_t),
+            {grad.const_data_ptr(), grad_left.const_data_ptr(), grad_right.const_data_ptr()});
+        auto kernel = aligned ? concat_backward_kernel<scalar_t, true>
+                              : concat_backward_kernel<scalar_t, false>;
+        kernel<<<row_grid("concat_volume_backward", rows, cuda::ceil_div(W, kLanes * N)),
+                 dim3(kLanes, kRowsPerBlock), 0, stream>>>(
+            grad.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
+            grad_right.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(rows), D, W,
+            grad_channels, channel_offset, cuda::IntDivider(H), cuda::IntDivider(C));
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
 }

@@ -59,13 +59,33 @@ struct alignas(4 * sizeof(T)) Vec4 {
   T v[4];
 };
 
-// Stores vals[0..4) at p[0..4) with one vector store; p is aligned for Vec4<T>.
-template <typename T>
+// *p = v with st.global.cs (evict-first) stores of 16 bytes (or one of 8), for outputs
+// written once and far larger than L2; V is a vector type of 8 or 16k bytes, p aligned to it.
+template <typename V>
+__device__ __forceinline__ void store_streaming(V* p, const V& v) {
+  if constexpr (sizeof(V) % 16 == 0) {
+#pragma unroll
+    for (int k = 0; k < int(sizeof(V) / 16); ++k)
+      __stcs(reinterpret_cast<uint4*>(p) + k, reinterpret_cast<const uint4*>(&v)[k]);
+  } else {
+    static_assert(sizeof(V) == 8, "store_streaming: a vector of 8 or 16k bytes");
+    __stcs(reinterpret_cast<uint2*>(p), *reinterpret_cast<const uint2*>(&v));
+  }
+}
+
+// Stores vals[0..4) at p[0..4) with one vector store; p is aligned for Vec4<T>.  With
+// kStreaming the store is st.global.cs (evict-first), for outputs written once and far
+// larger than L2: on the H200 it made the gwc_volume forward 6% faster (bench/NOTES.md).
+template <typename T, bool kStreaming = false>
 __device__ __forceinline__ void store4_aligned(T* p, const T (&vals)[4]) {
   Vec4<T> v;
 #pragma unroll
   for (int j = 0; j < 4; ++j) v.v[j] = vals[j];
-  *reinterpret_cast<Vec4<T>*>(p) = v;
+  if constexpr (kStreaming) {
+    store_streaming(reinterpret_cast<Vec4<T>*>(p), v);
+  } else {
+    *reinterpret_cast<Vec4<T>*>(p) = v;
+  }
 }
 
 // Stores vals[0..4) at p[0..4) for the elements with x + j < width; one vector store when

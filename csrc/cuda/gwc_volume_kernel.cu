@@ -176,22 +176,42 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     if (c0 + kCC < cpg) continue;  // more channel chunks of this tile follow
 
     // Last chunk of the tile: write its disparities and start the next tile from zero.
+    // 32-bit x and d (the host checks the sizes) and one output pointer stepped a plane per
+    // disparity: recomputing the 64-bit index of every store took ~78 instructions per
+    // disparity in the float kernel's SASS, more than its multiply-adds.
     const Tile t = tile_of(s);
-    const int64_t x = t.x0 + kVec * tx;
+    const int x = static_cast<int>(t.x0) + kVec * tx;
+    const int d_first = static_cast<int>(t.d0) + kDPT * td;
+    if (x < W && d_first < D) {
+      scalar_t* o =
+          out + (((t.b * out_channels + offset + t.g) * D + d_first) * H + t.y) * W + x;
+      // One aligned vector store per disparity where the four x are in the row and every
+      // disparity's vector is aligned (then all are: they are whole planes apart).
+      const bool vec = x + kVec <= W && (reinterpret_cast<uintptr_t>(o) |
+                                         static_cast<uintptr_t>(plane * sizeof(scalar_t))) %
+                                                sizeof(cuda::Vec4<scalar_t>) ==
+                                            0;
+      const int n = static_cast<int>(D - d_first < kDPT ? D - d_first : kDPT);
 #pragma unroll
-    for (int i = 0; i < kDPT; ++i) {
-      const int64_t d = t.d0 + kDPT * td + i;
-      if (x < W && d < D) {
-        scalar_t v[kVec];
+      for (int i = 0; i < kDPT; ++i) {
+        if (i < n) {
+          scalar_t v[kVec];
 #pragma unroll
-        for (int j = 0; j < kVec; ++j)
-          v[j] = x + j >= d ? static_cast<scalar_t>(sum[i][j] * scale) : scalar_t(0);
-        cuda::store4(out + (((t.b * out_channels + offset + t.g) * D + d) * H + t.y) * W + x, v,
-                     x, W);
+          for (int j = 0; j < kVec; ++j)
+            v[j] = x + j >= d_first + i ? static_cast<scalar_t>(sum[i][j] * scale) : scalar_t(0);
+          // Streaming stores: the volume is written once and is several times L2.
+          if (vec)
+            cuda::store4_aligned<scalar_t, true>(o, v);
+          else
+            cuda::store4(o, v, x, W);
+        }
+        o += plane;
       }
+    }
+#pragma unroll
+    for (int i = 0; i < kDPT; ++i)
 #pragma unroll
       for (int j = 0; j < kVec; ++j) sum[i][j] = acc(0);
-    }
   }
   cuda::cp_async_wait<0>();  // no copy may outlive the block
 }
@@ -210,6 +230,8 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
   TORCH_CHECK(tiles * chunks < (int64_t(1) << 31), "gwc_volume: B * num_groups * H * ceil(W / ",
               kXT, ") * ceil(max_disp / ", kDB, ") * ceil(C / num_groups / ", kCC, ") = ",
               tiles * chunks, " stages exceed the CUDA kernel's 32-bit stage index");
+  TORCH_CHECK(W < (int64_t(1) << 30) && max_disp < (int64_t(1) << 30), "gwc_volume: width ", W,
+              " and max_disp ", max_disp, " must be under 2^30 for the CUDA kernel's 32-bit x and d");
   const size_t smem = forward_smem_bytes(sizeof(scalar_t));
   auto kernel = gwc_forward_kernel<scalar_t, kE>;
   cuda::allow_dynamic_smem(kernel, smem);

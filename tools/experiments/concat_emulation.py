@@ -1,11 +1,13 @@
-"""NumPy emulation of the thread index logic of the concat_volume CUDA kernels in
-gwc_concat_kernels.patch (issue 3), for checking that logic on a machine without a GPU.
+"""NumPy emulation of the thread index logic of the concat_volume CUDA kernels
+(csrc/cuda/concat_volume_kernel.cu), for checking changes to that logic on a machine
+without a GPU.
 
 Each emulated thread does what the kernel's thread does, in the same order: the same
 vector starts, the same choice between the aligned, funnel-shifted and term-by-term paths,
 the same loop bounds.  The alignment and in-row claims of the kernel's comments are
 asserted, and both paths are compared exactly (integer-valued inputs) with the formula.
-Not a test of the kernels themselves: that needs the GPU.  Run: python concat_emulation.py
+The kernels themselves are tested on a GPU by tests/test_ops.py.
+Run: python concat_emulation.py
 """
 import itertools
 
