@@ -12,6 +12,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <type_traits>
 
 #include "../gwc_math.h"
 #include "../volume_kernels.h"
@@ -49,7 +50,12 @@ constexpr int kStageElems = kCC * (kXT + kRW);
 // kE | 16 elements never straddles x = 0, nor x = W when kE | W.
 static_assert(kXT % 16 == 0 && kDB % 16 == 0, "tile origins must be 16-element aligned");
 
-size_t forward_smem_bytes(size_t elem_size) { return kStages * kStageElems * elem_size; }
+// Half types also get a float copy of the current stage (see kConvertOnce).
+size_t forward_smem_bytes(size_t elem_size) {
+  return kStages * kStageElems * elem_size + (elem_size == 2 ? kStageElems * sizeof(float) : 0);
+}
+static_assert(kStageElems % 4 == 0 && kStages * kStageElems * 2 % 16 == 0,
+              "4-element conversion steps of the stages of half types");
 
 // Blocks per SM the register budget is set for (double accumulators need twice the
 // registers).  At 4 the float kernel gets 80 registers and spills a few words outside the
@@ -69,8 +75,14 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
                        uint32_t tiles, cuda::IntDivider div_chunks, cuda::IntDivider div_dtiles,
                        cuda::IntDivider div_xtiles, cuda::IntDivider div_H, cuda::IntDivider div_G) {
   using acc = acc_t<scalar_t>;
+  // Half types: each stage, once landed, is converted to float in shared memory once, so
+  // that the multiply-adds read floats.  Converting at each use costs 16 conversions per
+  // 32 multiply-adds and left the bf16 kernel bound by instruction issue (bench/NOTES.md).
+  constexpr bool kConvertOnce = sizeof(scalar_t) == 2;
+  using staged_t = std::conditional_t<kConvertOnce, float, scalar_t>;
   extern __shared__ __align__(32) unsigned char smem_raw[];
   scalar_t* ring = reinterpret_cast<scalar_t*>(smem_raw);
+  float* converted = reinterpret_cast<float*>(ring + kStages * kStageElems);
 
   const int tx = threadIdx.x, td = threadIdx.y;
   const int tid = td * kTX + tx;
@@ -153,8 +165,21 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     issue(s + kStages - 1);  // into stage s - 1's slot
     cuda::cp_async_commit();  // (an empty group past the end keeps the wait count right)
 
-    const scalar_t* ls = ring + (s % kStages) * kStageElems;
-    const scalar_t* rs = ls + kCC * kXT;
+    const staged_t* ls;
+    if constexpr (kConvertOnce) {
+      const scalar_t* slot = ring + (s % kStages) * kStageElems;
+      for (int k = 4 * tid; k < kStageElems; k += 4 * kThreadsF) {
+        float f[4];
+        cuda::load4(slot + k, f);
+        *reinterpret_cast<float4*>(converted + k) = make_float4(f[0], f[1], f[2], f[3]);
+      }
+      __syncthreads();  // the float stage is complete; the next loop's first barrier
+                        // keeps it until every thread is done with it
+      ls = converted;
+    } else {
+      ls = ring + (s % kStages) * kStageElems;
+    }
+    const staged_t* rs = ls + kCC * kXT;
     const int64_t c0 = int64_t(s - div_chunks.div(s) * chunks) * kCC;
     const int cn = static_cast<int>(cpg - c0 < kCC ? cpg - c0 : kCC);
 #pragma unroll 2
