@@ -14,7 +14,9 @@ for k in 1 2; do
   for t in "${trees[@]}"; do
     IFS=: read -r name dir var <<< "$t"
     ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
-    (cd "$dir" && GWC_FWD_VARIANT=$var PYTHONPATH=$dir timeout 40 $B --out /tmp/cmp_${name}_$k > /dev/null 2>&1)
+    # The timings get 55% of the T seconds, the profiles the rest.
+    t=$(( T * 55 / 100 - (SECONDS - S) )); [ $t -gt 40 ] && t=40; [ $t -lt 10 ] && break 2
+    (cd "$dir" && GWC_FWD_VARIANT=$var PYTHONPATH=$dir timeout $t $B --out /tmp/cmp_${name}_$k > /dev/null 2>&1)
     python - /tmp/cmp_${name}_$k/ops_*.json "$name $k" <<'PY'
 import json, sys
 d = json.load(open(sys.argv[1]))
