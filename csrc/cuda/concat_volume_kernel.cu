@@ -1,8 +1,8 @@
 // CUDA kernels of concat_volume.  The forward is a copy, one block per chunk of an output
 // plane (b, channel, d): each thread moves 16-byte vectors and loads all of its values
-// before it stores any.  The backward gives each thread 16 bytes of consecutive
-// input-gradient elements of one row, each summing its D planes in order: deterministic,
-// no atomics, every gradient element read once.  The volume may be a channel slice of a larger
+// before it stores any.  The backward gives each thread 16 bytes of consecutive elements
+// of one row of one input gradient (left or right), each summing its D planes in order:
+// deterministic, no atomics, every gradient element read once.  The volume may be a channel slice of a larger
 // [B, Ctot, D, H, W] buffer (cost_volume).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
@@ -117,8 +117,13 @@ __global__ void __launch_bounds__(kFwdThreads)
     for (int u = 0; u < kFwdUnroll; ++u) {
       const uint32_t p = first + u * kFwdThreads * N;
       if (p >= plane_elems) break;
-      // Streaming stores: the volume is written once and is several times L2.
-      cuda::store_streaming(reinterpret_cast<Vec*>(o + p), v[u]);
+      // Streaming stores for half types, plain ones otherwise: on an H200 streaming was
+      // 1.4-3.1 points of the floor faster in bf16 and plain 1.0-2.1 points faster in fp32,
+      // at all three GPU shapes (bench/NOTES.md, 2026-12-19 and 2026-12-20).
+      if constexpr (sizeof(scalar_t) == 2)
+        cuda::store_streaming(reinterpret_cast<Vec*>(o + p), v[u]);
+      else
+        *reinterpret_cast<Vec*>(o + p) = v[u];
     }
   } else {
     scalar_t v[kFwdUnroll][N];
@@ -164,16 +169,19 @@ __device__ __forceinline__ void add_right_group(const T* p, int64_t plane, acc_t
   (add_shifted<K>(p + K * plane, s), ...);
 }
 
-// Row (b * C + c) * H + y of both input gradients; a thread takes kN consecutive x (16
-// bytes), a block kRowsPerBlock rows and kLanes * kN x.
+// Row (b * C + c) * H + y of one input gradient, the left one for blockIdx.z = 0 and the
+// right one for blockIdx.z = 1; a thread takes kN consecutive x (16 bytes), a block
+// kRowsPerBlock rows and kLanes * kN x.
 //   grad_left[x]  = sum_{d <= x} grad[c][d][x]
 //   grad_right[x] = sum_{x + d < W} grad[C + c][d][x + d]
-// Each sum runs over d in increasing order.  kAligned (W % kN == 0, base pointers 16-byte
-// aligned): whole-vector loads of the planes in which all kN terms are in the image.  The
-// right half's terms of plane d start d elements past the thread's x, so its planes are
-// taken kN at a time, each read as two aligned vectors funnel-shifted by a compile-time
-// amount (with one warp per row and scalar loads there, the bf16 backward took as long
-// as the fp32 one on an H200).
+// Each sum runs over d in increasing order.  The two halves are separate threads: with one
+// thread summing both, a row's loads were one chain, and the bf16 backward (half the
+// threads of fp32, 16 bytes each) took as long as the fp32 one on an H200; split, the bf16
+// fwd+bwd at Scene Flow's shape went from 72 to 62 us there (bench/NOTES.md).  kAligned
+// (W % kN == 0, base pointers 16-byte aligned): whole-vector loads of the planes in which
+// all kN terms are in the image.  The right half's terms of plane d start d elements past
+// the thread's x, so its planes are taken kN at a time, each read as two aligned vectors
+// funnel-shifted by a compile-time amount.
 template <typename scalar_t, bool kAligned>
 __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
     concat_backward_kernel(const scalar_t* __restrict__ grad, scalar_t* __restrict__ grad_left,
@@ -192,70 +200,70 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
   const int64_t c = q1 - q2 * div_C.divisor;
   const int64_t b = q2;
   const int64_t plane = H * W;
-  const scalar_t* gl = grad + ((b * grad_channels + offset + c) * D * H + y) * W;
-  const scalar_t* gr = grad + ((b * grad_channels + offset + C + c) * D * H + y) * W;
+  const bool right_half = blockIdx.z != 0;
+  // Plane d of this half's channel is g[d * plane + x].
+  const scalar_t* g =
+      grad + ((b * grad_channels + offset + (right_half ? C : 0) + c) * D * H + y) * W;
   const int64_t x = (int64_t(blockIdx.y) * kLanes + threadIdx.x) * N;
   if (x >= W) return;
-  acc sl[N], sr[N];
+  acc s[N];
 #pragma unroll
-  for (int j = 0; j < N; ++j) sl[j] = sr[j] = acc(0);
-  const int64_t nl = std::min(D, x + N);  // planes with d <= x + j for some j
-  const int64_t nr = std::min(D, W - x);  // planes with x + j + d < W for some j
-  int64_t dl = 0, dr = 0;                 // the planes done so far
-  if constexpr (kAligned) {
-    // Left: all N terms of plane d are in the image for d <= x.
-    const int64_t nl_full = std::min(D, x + 1);
-#pragma unroll 4
-    for (; dl < nl_full; ++dl) {
-      const Vec v = *reinterpret_cast<const Vec*>(gl + dl * plane + x);
+  for (int j = 0; j < N; ++j) s[j] = acc(0);
+  if (!right_half) {
+    const int64_t n = std::min(D, x + N);  // planes with d <= x + j for some j
+    int64_t d = 0;                         // the planes done so far
+    if constexpr (kAligned) {
+      // All N terms of plane d are in the image for d <= x.
+      const int64_t n_full = std::min(D, x + 1);
+#pragma unroll 8
+      for (; d < n_full; ++d) {
+        const Vec v = *reinterpret_cast<const Vec*>(g + d * plane + x);
 #pragma unroll
-      for (int j = 0; j < N; ++j) sl[j] += acc(v.v[j]);
+        for (int j = 0; j < N; ++j) s[j] += acc(v.v[j]);
+      }
     }
-    // Right: all N terms of plane d are in the image for d < W - x - N + 1.
-    const int64_t nr_full = std::min(D, W - x - N + 1);
-    for (; dr + N <= nr_full; dr += N)
-      add_right_group(gr + dr * plane + x + dr, plane, sr, std::make_integer_sequence<int, N>{});
+    // The remaining planes, term by term.
+    for (; d < n; ++d)
+#pragma unroll
+      for (int j = 0; j < N; ++j)
+        if (x + j >= d && x + j < W) s[j] += acc(g[d * plane + x + j]);
+  } else {
+    const int64_t n = std::min(D, W - x);  // planes with x + j + d < W for some j
+    int64_t d = 0;
+    if constexpr (kAligned) {
+      // All N terms of plane d are in the image for d < W - x - N + 1.
+      const int64_t n_full = std::min(D, W - x - N + 1);
+      for (; d + N <= n_full; d += N)
+        add_right_group(g + d * plane + x + d, plane, s, std::make_integer_sequence<int, N>{});
+    }
+#pragma unroll 4
+    for (; d < n; ++d)
+#pragma unroll
+      for (int j = 0; j < N; ++j)
+        if (x + j + d < W) s[j] += acc(g[d * plane + x + j + d]);
   }
-  // The remaining planes, term by term.
-  for (; dl < nl; ++dl)
-#pragma unroll
-    for (int j = 0; j < N; ++j)
-      if (x + j >= dl && x + j < W) sl[j] += acc(gl[dl * plane + x + j]);
-#pragma unroll 4
-  for (; dr < nr; ++dr)
-#pragma unroll
-    for (int j = 0; j < N; ++j)
-      if (x + j + dr < W) sr[j] += acc(gr[dr * plane + x + j + dr]);
-  scalar_t* ol = grad_left + int64_t(row) * W + x;
-  scalar_t* orr = grad_right + int64_t(row) * W + x;
+  scalar_t* o = (right_half ? grad_right : grad_left) + int64_t(row) * W + x;
   if constexpr (kAligned) {
-    Vec vl, vr;
+    Vec v;
 #pragma unroll
-    for (int j = 0; j < N; ++j) {
-      vl.v[j] = static_cast<scalar_t>(sl[j]);
-      vr.v[j] = static_cast<scalar_t>(sr[j]);
-    }
-    *reinterpret_cast<Vec*>(ol) = vl;
-    *reinterpret_cast<Vec*>(orr) = vr;
+    for (int j = 0; j < N; ++j) v.v[j] = static_cast<scalar_t>(s[j]);
+    *reinterpret_cast<Vec*>(o) = v;
   } else {
 #pragma unroll
     for (int j = 0; j < N; ++j)
-      if (x + j < W) {
-        ol[j] = static_cast<scalar_t>(sl[j]);
-        orr[j] = static_cast<scalar_t>(sr[j]);
-      }
+      if (x + j < W) o[j] = static_cast<scalar_t>(s[j]);
   }
 }
 
-// kRowsPerBlock rows per block along x; x_blocks blocks along each row.  Rows are 32-bit
-// indices (decoded with IntDivider).
+// kRowsPerBlock rows per block along x; x_blocks blocks along each row; the two halves
+// (left, right) along z.  Rows are 32-bit indices (decoded with IntDivider).
 dim3 row_grid(const char* op, int64_t rows, int64_t x_blocks) {
   TORCH_CHECK(rows < (int64_t(1) << 31), op, ": ", rows,
               " image rows exceed the CUDA kernel's 32-bit row index");
   TORCH_CHECK(x_blocks <= 65535, op, ": width exceeds the CUDA grid limit (", x_blocks,
               " blocks along a row)");
   return dim3(static_cast<unsigned>(cuda::ceil_div(rows, kRowsPerBlock)),
-              static_cast<unsigned>(x_blocks));
+              static_cast<unsigned>(x_blocks), 2);
 }
 
 }  // namespace

@@ -63,45 +63,49 @@ def forward(l, r, D, N, aligned):
 
 
 def backward(g, N, aligned):
-    """concat_backward_kernel: g [B, 2C, D, H, W] -> grad_left, grad_right [B, C, H, W]."""
+    """concat_backward_kernel: g [B, 2C, D, H, W] -> grad_left, grad_right [B, C, H, W].
+    A thread sums one half's planes: half 0 (left) or 1 (right), the kernel's blockIdx.z."""
     B, C2, D, H, W = g.shape
     C, plane = C2 // 2, H * W
     gf = g.reshape(-1)
-    out_l, out_r = np.full((B, C, H, W), np.nan), np.full((B, C, H, W), np.nan)
-    for row in range(B * C * H):
+    out = [np.full((B, C, H, W), np.nan), np.full((B, C, H, W), np.nan)]
+    for half, row in itertools.product(range(2), range(B * C * H)):
         q1, y = divmod(row, H)
         b, c = divmod(q1, C)
-        gl = ((b * C2 + c) * D * H + y) * W
-        gr = ((b * C2 + C + c) * D * H + y) * W
+        gp = ((b * C2 + half * C + c) * D * H + y) * W
         for x in range(0, W, N):
-            sl, sr = [0.0] * N, [0.0] * N
-            nl, nr, dl, dr = min(D, x + N), min(D, W - x), 0, 0
-            if aligned:
-                for dl in range(min(D, x + 1)):
-                    p = gl + dl * plane + x
-                    assert p % N == 0
-                    for j in range(N):
-                        sl[j] += gf[p + j]
-                dl = min(D, x + 1)
-                while dr + N <= min(D, W - x - N + 1):
-                    for k in range(N):
-                        p = gr + (dr + k) * plane + x + dr  # aligned; terms start k past it
-                        row_start = gr + (dr + k) * plane
-                        assert p % N == 0 and p + (2 * N if k else N) - 1 - row_start < W
+            s, d = [0.0] * N, 0
+            if half == 0:
+                n = min(D, x + N)
+                if aligned:
+                    for d in range(min(D, x + 1)):
+                        p = gp + d * plane + x
+                        assert p % N == 0
                         for j in range(N):
-                            sr[j] += gf[p + j + k]
-                    dr += N
-            for dl in range(dl, nl):
-                for j in range(N):
-                    if dl <= x + j < W:
-                        sl[j] += gf[gl + dl * plane + x + j]
-            for dr in range(dr, nr):
-                for j in range(N):
-                    if x + j + dr < W:
-                        sr[j] += gf[gr + dr * plane + x + j + dr]
+                            s[j] += gf[p + j]
+                    d = min(D, x + 1)
+                for d in range(d, n):
+                    for j in range(N):
+                        if d <= x + j < W:
+                            s[j] += gf[gp + d * plane + x + j]
+            else:
+                n = min(D, W - x)
+                if aligned:
+                    while d + N <= min(D, W - x - N + 1):
+                        for k in range(N):
+                            p = gp + (d + k) * plane + x + d  # aligned; terms start k past it
+                            row_start = gp + (d + k) * plane
+                            assert p % N == 0 and p + (2 * N if k else N) - 1 - row_start < W
+                            for j in range(N):
+                                s[j] += gf[p + j + k]
+                        d += N
+                for d in range(d, n):
+                    for j in range(N):
+                        if x + j + d < W:
+                            s[j] += gf[gp + d * plane + x + j + d]
             for j in range(min(N, W - x)):
-                out_l[b, c, y, x + j], out_r[b, c, y, x + j] = sl[j], sr[j]
-    return out_l, out_r
+                out[half][b, c, y, x + j] = s[j]
+    return tuple(out)
 
 
 def forward_formula(l, r, D):

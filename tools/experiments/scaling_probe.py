@@ -1,0 +1,46 @@
+"""An experiment (issue 3): how the CUDA kernels' times scale with the shape, to tell a
+per-tile (or per-thread-chain) cost from a per-byte one.
+
+- gwc_volume fp32 forward at C320 D48 G40 over W and H: its persistent grid (4 blocks per
+  SM) walks tiles of one (b, g, y) row, 128 x and 48 disparities, so a time that follows
+  the rounds of tiles (ceil(tiles / (4 * SMs))) rather than the bytes says the tile count,
+  not the bandwidth, sets it (W = 240 has a 112-wide second tile and 19.4 rounds, H = 132
+  has exactly 20).
+- concat_volume backward alone (fp32, bf16) at H128 W240 D48 over C: C = 12 puts ~22 warps
+  per SM in bf16; a time that grows much slower than C says too few loads are in flight.
+
+Lines "GWC ..." and "CATB ...": µs (median of bench_ops.median_time, L2 flushed), the
+bytes' floor at the copy bandwidth measured here, and the gwc rounds.
+    PYTHONPATH=. python tools/experiments/scaling_probe.py
+"""
+import math
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+import bench_ops  # noqa: E402
+
+import gwc_ops  # noqa: E402
+
+dev = "cuda"
+bw = bench_ops.copy_bandwidth(dev)
+sms = torch.cuda.get_device_properties(0).multi_processor_count
+print(f"copy {bw / 1e9:.0f} GB/s, {sms} SMs")
+for h, w in [(128, 128), (128, 192), (128, 224), (128, 240), (128, 256), (132, 240), (120, 240),
+             (128, 320), (128, 384), (96, 312)]:
+    left, right = (torch.randn(1, 320, h, w, device=dev) for _ in range(2))
+    t = bench_ops.median_time(lambda: gwc_ops.gwc_volume(left, right, 48, 40), dev, 30, 3)
+    tiles = 40 * h * math.ceil(w / 128)
+    rounds = tiles / (4 * sms)
+    floor = (2 * 320 + 40 * 48) * h * w * 4 / bw
+    print(f"GWC H{h} W{w}: {t * 1e6:6.1f} us, floor {floor * 1e6:5.1f} us ({100 * floor / t:4.1f}%), "
+          f"rounds {rounds:5.2f} (ceil {math.ceil(rounds)}), {t * 1e6 / math.ceil(rounds):4.2f} us per round")
+for dtype in (torch.float32, torch.bfloat16):
+    for c in (12, 24, 48):
+        grad = torch.randn(1, 2 * c, 48, 128, 240, device=dev, dtype=dtype)
+        t = bench_ops.median_time(lambda: torch.ops.gwc_ops._concat_volume_backward(grad), dev, 30, 3)
+        floor = (grad.numel() + 2 * c * 128 * 240) * grad.element_size() / bw
+        print(f"CATB {str(dtype)[6:]} C{c}: {t * 1e6:6.1f} us, floor {floor * 1e6:5.1f} us "
+              f"({100 * floor / t:4.1f}%)")
