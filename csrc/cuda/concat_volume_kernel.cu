@@ -2,8 +2,8 @@
 // plane (b, channel, d): each thread moves 16-byte vectors and loads all of its values
 // before it stores any.  The backward gives each thread 16 bytes of consecutive elements
 // of one row of one input gradient (left or right), each summing its D planes in order:
-// deterministic, no atomics, every gradient element read once.  The volume may be a channel slice of a larger
-// [B, Ctot, D, H, W] buffer (cost_volume).
+// deterministic, no atomics, every gradient element read once.  The volume may be a
+// channel slice of a larger [B, Ctot, D, H, W] buffer (cost_volume).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
