@@ -6,7 +6,7 @@ per-tile (or per-thread-chain) cost from a per-byte one.
   the rounds of tiles (ceil(tiles / (4 * SMs))) rather than the bytes says the tile count,
   not the bandwidth, sets it (W = 240 has a 112-wide second tile and 19.4 rounds, H = 132
   has exactly 20).
-- concat_volume backward alone (fp32, bf16) at H128 W240 D48 over C: C = 12 puts ~22 warps
+- concat_volume backward alone (fp32, bf16) at H128 W240 D48 over C: C = 12 puts ~23 warps
   per SM in bf16; a time that grows much slower than C says too few loads are in flight.
 
 Lines "GWC ..." and "CATB ...": µs (median of bench_ops.median_time, L2 flushed), the
