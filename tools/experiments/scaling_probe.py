@@ -22,7 +22,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
 import bench_ops  # noqa: E402
 
-import gwc_ops  # noqa: E402
+import gwc_ops  # noqa: E402, F401  (registers torch.ops.gwc_ops)
 
 dev = "cuda"
 bw = bench_ops.copy_bandwidth(dev)
@@ -30,11 +30,12 @@ sms = torch.cuda.get_device_properties(0).multi_processor_count
 print(f"copy {bw / 1e9:.0f} GB/s, {sms} SMs")
 for h, w in [(128, 128), (128, 192), (128, 224), (128, 240), (128, 256), (132, 240), (120, 240),
              (128, 320), (128, 384), (96, 312)]:
-    left, right = (torch.randn(1, 320, h, w, device=dev) for _ in range(2))
-    t = bench_ops.median_time(lambda: gwc_ops.gwc_volume(left, right, 48, 40), dev, 30, 3)
+    inputs, fused, _, _, fwd_bytes, _, _ = bench_ops.make_case("gwc_volume", (1, 320, h, w, 48, 40),
+                                                               torch.float32, dev)
+    t = bench_ops.median_time(lambda: fused(*inputs), dev, 30, 3)
     tiles = 40 * h * math.ceil(w / 128)
     rounds = tiles / (4 * sms)
-    floor = (2 * 320 + 40 * 48) * h * w * 4 / bw
+    floor = fwd_bytes / bw
     print(f"GWC H{h} W{w}: {t * 1e6:6.1f} us, floor {floor * 1e6:5.1f} us ({100 * floor / t:4.1f}%), "
           f"rounds {rounds:5.2f} (ceil {math.ceil(rounds)}), {t * 1e6 / math.ceil(rounds):4.2f} us per round")
 for dtype in (torch.float32, torch.bfloat16):
