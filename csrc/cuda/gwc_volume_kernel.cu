@@ -31,23 +31,28 @@ constexpr int kWin = kDPT + kVec;  // feature window a thread reads per channel
 constexpr int kCC = 8;             // channels staged per step
 
 // ---------------------------------------------------------------------------------------
-// Forward.  A persistent grid (a few blocks per SM) walks the tiles: one (b, g, y) row, one
-// x tile of kXT pixels, kDB disparities.  A tile is computed in stages of kCC channels; the
+// Forward.  A persistent grid (a few blocks per SM) walks the tiles: kXT consecutive pixels
+// p = y * W + x of one (b, g) plane, kDB disparities.  A tile may span rows: output (d, p)
+// with x >= d needs right[y][x - d], the flat right[p - d] of the same row, and the outputs
+// with x < d, whose flat window reaches into the row above, are set to 0.  So every tile but
+// a plane's last is full and starts at a multiple of kXT: per-row tiles left a 112-pixel
+// tile per row at W = 240, and on an H200 such partial tiles took about as long as full
+// ones (bench/NOTES.md, the twenty-fifth session).  A tile is computed in stages of kCC channels; the
 // stages' feature rows stream into a ring of kStages shared-memory buffers with
 // asynchronous copies issued kStages - 1 stages ahead, across tile boundaries, so the load
 // latency hides behind the arithmetic and the stores of earlier tiles (Nsight Compute on
 // the first, synchronous version: 28% occupancy and half of the warps' cycles stalled on
-// these loads).  Rows are staged in scalar_t, zero outside the image, in copies of kE
-// elements: kE * sizeof(scalar_t) = 16 bytes where W and the pointers allow, else one
+// these loads).  Runs are staged in scalar_t, zero outside the plane, in copies of kE
+// elements: kE * sizeof(scalar_t) = 16 bytes where H * W and the pointers allow, else one
 // element.  Group g is channel offset + g of out, which has out_channels channels.
 constexpr int kTD = 6;
 constexpr int kDB = kTD * kDPT;  // disparities per tile
 constexpr int kThreadsF = kTX * kTD;
-constexpr int kRW = kDB + kXT;   // staged right values per channel: x0 - d0 - kDB + [0, kRW)
+constexpr int kRW = kDB + kXT;   // staged right values per channel: p0 - d0 - kDB + [0, kRW)
 constexpr int kStages = 4;
 constexpr int kStageElems = kCC * (kXT + kRW);
-// Staged windows start at multiples of 16 elements (x0, d0 and kDB are), so a copy of
-// kE | 16 elements never straddles x = 0, nor x = W when kE | W.
+// Staged windows start at multiples of 16 elements (p0, d0 and kDB are), so a copy of
+// kE | 16 elements never straddles p = 0, nor p = H * W when kE | H * W.
 static_assert(kXT % 16 == 0 && kDB % 16 == 0, "tile origins must be 16-element aligned");
 
 // Half types also get a float copy of the current stage (see kConvertOnce).
@@ -73,7 +78,7 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
                        scalar_t* __restrict__ out, int64_t C, int64_t H, int64_t W, int64_t D,
                        int64_t cpg, acc_t<scalar_t> scale, int64_t out_channels, int64_t offset,
                        uint32_t tiles, cuda::IntDivider div_chunks, cuda::IntDivider div_dtiles,
-                       cuda::IntDivider div_xtiles, cuda::IntDivider div_H, cuda::IntDivider div_G) {
+                       cuda::IntDivider div_ptiles, cuda::IntDivider div_W, cuda::IntDivider div_G) {
   using acc = acc_t<scalar_t>;
   // Half types: each stage, once landed, is converted to float in shared memory once, so
   // that the multiply-adds read floats.  Converting at each use costs 16 conversions per
@@ -92,40 +97,38 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
   const uint32_t stages = my_tiles * chunks;
 
   // Stage s of this block: tile blockIdx.x + (s / chunks) * gridDim.x, channel chunk
-  // s % chunks.  Tiles are numbered ((row * xtiles) + x tile) * dtiles + disparity tile, and
-  // rows (b * G + g) * H + y.  32-bit indices (the host checks the sizes) and dividers.
+  // s % chunks.  Tiles are numbered ((b * G + g) * ptiles + pixel tile) * dtiles + disparity
+  // tile.  32-bit indices (the host checks the sizes) and dividers.
   struct Tile {
-    int64_t b, g, y, x0, d0;
+    int64_t b, g, p0, d0;
   };
   auto tile_of = [&](uint32_t s) {
     const uint32_t t = blockIdx.x + div_chunks.div(s) * gridDim.x;
-    const uint32_t rx = div_dtiles.div(t);
-    const uint32_t row = div_xtiles.div(rx);
-    const uint32_t bg = div_H.div(row);
+    const uint32_t pt = div_dtiles.div(t);
+    const uint32_t bg = div_ptiles.div(pt);
     const uint32_t b = div_G.div(bg);
-    return Tile{b, bg - b * div_G.divisor, row - bg * div_H.divisor,
-                int64_t(rx - row * div_xtiles.divisor) * kXT,
-                int64_t(t - rx * div_dtiles.divisor) * kDB};
+    return Tile{b, bg - b * div_G.divisor, int64_t(pt - bg * div_ptiles.divisor) * kXT,
+                int64_t(t - pt * div_dtiles.divisor) * kDB};
   };
 
-  // Starts the copies of stage s into its ring slot:
-  //   ls[c][i] = left[c0 + c][x0 + i],  rs[c][i] = right[c0 + c][x0 - d0 - kDB + i].
+  // Starts the copies of stage s into its ring slot (flat pixel indices of the planes):
+  //   ls[c][i] = left[c0 + c][p0 + i],  rs[c][i] = right[c0 + c][p0 - d0 - kDB + i].
   auto issue = [&](uint32_t s) {
     if (s >= stages) return;
     const Tile t = tile_of(s);
     const int64_t c0 = int64_t(s - div_chunks.div(s) * chunks) * kCC;
-    const int64_t feat = ((t.b * C + t.g * cpg) * H + t.y) * W;  // the group's first row
+    const int64_t feat = (t.b * C + t.g * cpg) * plane;  // the group's first plane
     scalar_t* ls = ring + (s % kStages) * kStageElems;
     scalar_t* rs = ls + kCC * kXT;
     // Fixed trip counts (the last one guarded) keep the copies straight-line code.  The
-    // bounds tests are on i, against W - x0 and W - xr0 clamped into 32 bits.
-    const int64_t xr0 = t.x0 - t.d0 - kDB;  // the right window's first x
+    // bounds tests are on i, against plane - p0 and plane - pr0 (32 bits: the host checks).
+    const int64_t pr0 = t.p0 - t.d0 - kDB;  // the right window's first p
     const int cn = static_cast<int>(cpg - c0 < kCC ? cpg - c0 : kCC);
-    const int lmax = static_cast<int>(W - t.x0 < kXT ? W - t.x0 : kXT);
-    const int rmin = static_cast<int>(xr0 >= 0 ? 0 : -xr0 < kRW ? -xr0 : kRW);
-    const int rmax = static_cast<int>(W - xr0 < kRW ? W - xr0 : kRW);
-    const scalar_t* lsrc = left + feat + c0 * plane + t.x0;
-    const scalar_t* rsrc = right + feat + c0 * plane + xr0;
+    const int lmax = static_cast<int>(plane - t.p0 < kXT ? plane - t.p0 : kXT);
+    const int rmin = static_cast<int>(pr0 >= 0 ? 0 : -pr0 < kRW ? -pr0 : kRW);
+    const int rmax = static_cast<int>(plane - pr0 < kRW ? plane - pr0 : kRW);
+    const scalar_t* lsrc = left + feat + c0 * plane + t.p0;
+    const scalar_t* rsrc = right + feat + c0 * plane + pr0;
     constexpr int kBytes = kE * sizeof(scalar_t);
     constexpr int kLeftChunks = kCC * kXT / kE, kRightChunks = kCC * kRW / kE;
 #pragma unroll
@@ -152,7 +155,7 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
 #pragma unroll
     for (int j = 0; j < kVec; ++j) sum[i][j] = acc(0);
 
-  // Thread window in rs: right[x + j - d] for d = d0 + td*kDPT + i is rs[c][base + kDPT + j - i].
+  // Thread window in rs: right[p + j - d] for d = d0 + td*kDPT + i is rs[c][base + kDPT + j - i].
   const int base = kVec * tx + kDB - kDPT * (td + 1);
 #pragma unroll
   for (int p = 0; p < kStages - 1; ++p) {
@@ -201,18 +204,24 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     if (c0 + kCC < cpg) continue;  // more channel chunks of this tile follow
 
     // Last chunk of the tile: write its disparities and start the next tile from zero.
-    // 32-bit x and d (the host checks the sizes) and one output pointer stepped a plane per
-    // disparity: recomputing the 64-bit index of every store took ~78 instructions per
+    // 32-bit p, x and d (the host checks the sizes) and one output pointer stepped a plane
+    // per disparity: recomputing the 64-bit index of every store took ~78 instructions per
     // disparity in the float kernel's SASS, more than its multiply-adds.
     const Tile t = tile_of(s);
-    const int x = static_cast<int>(t.x0) + kVec * tx;
+    const int p = static_cast<int>(t.p0) + kVec * tx;
     const int d_first = static_cast<int>(t.d0) + kDPT * td;
-    if (x < W && d_first < D) {
-      scalar_t* o =
-          out + (((t.b * out_channels + offset + t.g) * D + d_first) * H + t.y) * W + x;
-      // One aligned vector store per disparity where the four x are in the row and every
+    if (p < plane && d_first < D) {
+      // The columns of the thread's pixels; they may run on into the next row (rows, for
+      // W < kVec).
+      const int W32 = static_cast<int>(div_W.divisor);
+      int x[kVec];
+      x[0] = p - static_cast<int>(div_W.div(p)) * W32;
+#pragma unroll
+      for (int j = 1; j < kVec; ++j) x[j] = x[j - 1] + 1 == W32 ? 0 : x[j - 1] + 1;
+      scalar_t* o = out + ((t.b * out_channels + offset + t.g) * D + d_first) * plane + p;
+      // One aligned vector store per disparity where the four p are in the plane and every
       // disparity's vector is aligned (then all are: they are whole planes apart).
-      const bool vec = x + kVec <= W && (reinterpret_cast<uintptr_t>(o) |
+      const bool vec = p + kVec <= plane && (reinterpret_cast<uintptr_t>(o) |
                                          static_cast<uintptr_t>(plane * sizeof(scalar_t))) %
                                                 sizeof(cuda::Vec4<scalar_t>) ==
                                             0;
@@ -223,12 +232,12 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
           scalar_t v[kVec];
 #pragma unroll
           for (int j = 0; j < kVec; ++j)
-            v[j] = x + j >= d_first + i ? static_cast<scalar_t>(sum[i][j] * scale) : scalar_t(0);
+            v[j] = x[j] >= d_first + i ? static_cast<scalar_t>(sum[i][j] * scale) : scalar_t(0);
           // Streaming stores: the volume is written once and is several times L2.
           if (vec)
             cuda::store4_aligned<scalar_t, true>(o, v);
           else
-            cuda::store4(o, v, x, W);
+            cuda::store4(o, v, p, plane);
         }
         o += plane;
       }
@@ -248,15 +257,16 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
                     int64_t num_groups, int64_t channel_offset, cudaStream_t stream) {
   using acc = acc_t<scalar_t>;
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
-  const int64_t xtiles = cuda::ceil_div(W, kXT), dtiles = cuda::ceil_div(max_disp, kDB);
-  const int64_t tiles = B * num_groups * H * xtiles * dtiles;
+  const int64_t ptiles = cuda::ceil_div(H * W, kXT), dtiles = cuda::ceil_div(max_disp, kDB);
+  const int64_t tiles = B * num_groups * ptiles * dtiles;
   const int64_t cpg = C / num_groups;
   const int64_t chunks = cuda::ceil_div(cpg, kCC);
-  TORCH_CHECK(tiles * chunks < (int64_t(1) << 31), "gwc_volume: B * num_groups * H * ceil(W / ",
+  TORCH_CHECK(tiles * chunks < (int64_t(1) << 31), "gwc_volume: B * num_groups * ceil(H * W / ",
               kXT, ") * ceil(max_disp / ", kDB, ") * ceil(C / num_groups / ", kCC, ") = ",
               tiles * chunks, " stages exceed the CUDA kernel's 32-bit stage index");
-  TORCH_CHECK(W < (int64_t(1) << 30) && max_disp < (int64_t(1) << 30), "gwc_volume: width ", W,
-              " and max_disp ", max_disp, " must be under 2^30 for the CUDA kernel's 32-bit x and d");
+  TORCH_CHECK(H * W < (int64_t(1) << 31) - kXT && max_disp < (int64_t(1) << 30),
+              "gwc_volume: H * W = ", H * W, " must be under 2^31 - ", kXT, " and max_disp ",
+              max_disp, " under 2^30 for the CUDA kernel's 32-bit pixel index and d");
   const size_t smem = forward_smem_bytes(sizeof(scalar_t));
   auto kernel = gwc_forward_kernel<scalar_t, kE>;
   cuda::allow_dynamic_smem(kernel, smem);
@@ -268,7 +278,7 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
       l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), out.mutable_data_ptr<scalar_t>(),
       C, H, W, max_disp, cpg, acc(1) / acc(cpg), out.size(1), channel_offset,
       static_cast<uint32_t>(tiles), cuda::IntDivider(chunks), cuda::IntDivider(dtiles),
-      cuda::IntDivider(xtiles), cuda::IntDivider(H), cuda::IntDivider(num_groups));
+      cuda::IntDivider(ptiles), cuda::IntDivider(W), cuda::IntDivider(num_groups));
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 
@@ -530,9 +540,10 @@ void VolumeKernels<Backend::kCUDA>::gwc_volume_into(
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_cuda", [&] {
-        // kE elements per copy where every staged row starts 16-byte aligned.
+        // kE elements per copy where every staged plane starts 16-byte aligned (the copies
+        // are of runs of a plane, which may span rows).
         constexpr int kE = 16 / sizeof(scalar_t);
-        const bool wide = cuda::rows_aligned(W, kE, sizeof(scalar_t),
+        const bool wide = cuda::rows_aligned(l.size(2) * W, kE, sizeof(scalar_t),
                                              {l.const_data_ptr(), r.const_data_ptr()});
         if (wide)
           launch_forward<scalar_t, kE>(l, r, out, max_disp, num_groups, channel_offset, stream);
