@@ -145,6 +145,26 @@ __global__ void __launch_bounds__(kFwdThreads)
   }
 }
 
+// shifted<S>(a, b) of the aligned vectors a at p and b at p + kN, with both read whole
+// (cuda::load16_nc) and shifted as 32-bit words, a byte permute per word where S elements
+// are an odd number of 2-byte units.  From plain vector loads whose elements are then taken
+// S places on, nvcc makes one load per element: in the bf16 backward's right half, 8 loads
+// of 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200 (2026-12-20) whole
+// loads made the bf16 backward 4-9% faster at C = 12, 24 and 48, and the fp32 backward
+// 1-3% slower and the bf16 forward 1-2 points of its floor slower (bench/NOTES.md), so only
+// the backward of 2-byte types uses them.
+template <int S, typename T>
+__device__ __forceinline__ VecN<T> shifted_whole(const T* p) {
+  static_assert(S > 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
+  constexpr int kWords = S * sizeof(T) / 4, kOdd = S * sizeof(T) % 4 != 0;
+  const uint4 a = cuda::load16_nc(p), b = cuda::load16_nc(p + kN<T>);
+  const uint32_t w[8] = {a.x, a.y, a.z, a.w, b.x, b.y, b.z, b.w};
+  auto word = [&](int i) {
+    return kOdd ? __byte_perm(w[i + kWords], w[i + kWords + 1], 0x5432) : w[i + kWords];
+  };
+  return __builtin_bit_cast(VecN<T>, make_uint4(word(0), word(1), word(2), word(3)));
+}
+
 // Plane S of a group of the backward's right half: s[j] += p[S + j] for j in [0, kN), where
 // p is aligned; one aligned vector for S = 0, else the funnel of two.
 template <int S, typename T>
@@ -153,6 +173,8 @@ __device__ __forceinline__ void add_shifted(const T* p, acc_t<T> (&s)[kN<T>]) {
   VecN<T> v;
   if constexpr (S == 0) {
     v = a[0];
+  } else if constexpr (sizeof(T) == 2) {
+    v = shifted_whole<S>(p);
   } else {
     v = shifted<S>(a[0], a[1]);
   }

@@ -53,6 +53,17 @@ void allow_dynamic_smem(Kernel kernel, size_t bytes) {
                                         static_cast<int>(bytes)));
 }
 
+// The 16 bytes at p, 16-byte aligned global memory that the kernel does not write, by one
+// ld.global.nc.v4.  Unlike a plain vector load, it stays one 16-byte load when only some
+// of its bytes are used, or used shifted.
+__device__ __forceinline__ uint4 load16_nc(const void* p) {
+  uint4 r;
+  asm("ld.global.nc.v4.u32 {%0, %1, %2, %3}, [%4];"
+      : "=r"(r.x), "=r"(r.y), "=r"(r.z), "=r"(r.w)
+      : "l"(p));
+  return r;
+}
+
 // Four consecutive elements, aligned so that one 16-byte (8 for half types) store writes them.
 template <typename T>
 struct alignas(4 * sizeof(T)) Vec4 {

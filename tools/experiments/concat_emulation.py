@@ -6,7 +6,10 @@ Each emulated thread does what the kernel's thread does, in the same order: the 
 vector starts, the same choice between the aligned, funnel-shifted and term-by-term paths,
 the same loop bounds.  The alignment and in-row claims of the kernel's comments are
 asserted, and both paths are compared exactly (integer-valued inputs) with the formula.
-The kernels themselves are tested on a GPU by tests/test_ops.py.
+The word arithmetic of shifted_whole, the backward's funnel shift for 2-byte types (two
+whole 16-byte loads, then 32-bit word selects and byte permutes), is checked byte for byte
+against the element shift.  The kernels themselves are
+tested on a GPU by tests/test_ops.py.
 Run: python concat_emulation.py
 """
 import itertools
@@ -14,6 +17,34 @@ import itertools
 import numpy as np
 
 THREADS, UNROLL = 256, 4  # kFwdThreads, kFwdUnroll
+
+
+def byte_perm(x, y, selector):
+    """CUDA's __byte_perm for selectors without sign replication: result byte i is byte
+    (selector >> 4i) & 7 of the 8 bytes y:x."""
+    both = (int(y) << 32) | int(x)
+    return sum(((both >> (8 * ((selector >> (4 * i)) & 7))) & 0xFF) << (8 * i) for i in range(4))
+
+
+def shifted_words(a, b, s, esize):
+    """The kernel's shifted_whole<S>: elements [s, s + N) of a ++ b (16-byte vectors of
+    esize-byte elements, as bytes) from the eight 32-bit words of a and b."""
+    w = np.frombuffer(a.tobytes() + b.tobytes(), dtype="<u4")
+    words, half = s * esize // 4, s * esize % 4
+    r = [w[i + words] if half == 0 else byte_perm(w[i + words], w[i + words + 1], 0x5432)
+         for i in range(4)]
+    return np.array(r, dtype="<u4").tobytes()
+
+
+def check_shifted_words(rng):
+    """shifted_words against the element shift, for every element size and shift (the
+    kernel's static_assert admits any of them)."""
+    for esize in (2, 4, 8):
+        n = 16 // esize
+        for s in range(1, n):
+            a, b = (rng.integers(0, 256, 16, dtype=np.uint8) for _ in range(2))
+            want = np.concatenate([a, b])[s * esize:(s + n) * esize].tobytes()
+            assert shifted_words(a, b, s, esize) == want, (esize, s)
 
 
 def forward(l, r, D, N, aligned):
@@ -134,6 +165,8 @@ SHAPES = [(1, 2, 3, 8, 5, 4), (2, 3, 5, 16, 13, 8), (1, 1, 2, 4, 9, 4), (1, 2, 4
 
 if __name__ == "__main__":
     rng = np.random.default_rng(0)
+    check_shifted_words(rng)
+    print("shifted words: ok")
     for B, C, H, W, D, N in SHAPES:
         l, r = (rng.integers(-8, 8, (B, C, H, W)).astype(float) for _ in range(2))
         g = rng.integers(-8, 8, (B, 2 * C, D, H, W)).astype(float)

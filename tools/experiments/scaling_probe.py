@@ -1,16 +1,18 @@
 """An experiment (issue 3): how the CUDA kernels' times scale with the shape, to tell a
 per-tile (or per-thread-chain) cost from a per-byte one.
 
-- gwc_volume fp32 forward at C320 D48 G40 over W and H: its persistent grid (4 blocks per
-  SM) walks tiles of one (b, g, y) row, 128 x and 48 disparities, so a time that follows
-  the rounds of tiles (ceil(tiles / (4 * SMs))) rather than the bytes says the tile count,
-  not the bandwidth, sets it (W = 240 has a 112-wide second tile and 19.4 rounds, H = 132
-  has exactly 20).
+- gwc_volume fp32 forward at C320 D48 G40 over W and H.  Its persistent grid walks tiles of
+  128 pixels and 48 disparities: since 2026-12-20 runs of 128 consecutive pixels of a
+  plane, B * G * ceil(H * W / 128) tiles; before, of one image row, B * G * H * ceil(W /
+  128), which left a partial tile at the end of each row.  Run on 0a4c03a (row tiles) it
+  showed the time following the tile count, about 10 ns a tile, a partial tile costing
+  nearly a full one (bench/NOTES.md, the twenty-fifth session); hence the flat runs.
 - concat_volume backward alone (fp32, bf16) at H128 W240 D48 over C: C = 12 puts ~23 warps
   per SM in bf16; a time that grows much slower than C says too few loads are in flight.
 
 Lines "GWC ..." and "CATB ...": µs (median of bench_ops.median_time, L2 flushed), the
-bytes' floor at the copy bandwidth measured here, and the gwc rounds.
+bytes' floor at the copy bandwidth measured here, and for gwc the tiles of either tiling
+and the ns per tile of the current one.
     PYTHONPATH=. python tools/experiments/scaling_probe.py
 """
 import math
@@ -33,11 +35,10 @@ for h, w in [(128, 128), (128, 192), (128, 224), (128, 240), (128, 256), (132, 2
     inputs, fused, _, _, fwd_bytes, _, _ = bench_ops.make_case("gwc_volume", (1, 320, h, w, 48, 40),
                                                                torch.float32, dev)
     t = bench_ops.median_time(lambda: fused(*inputs), dev, 30, 3)
-    tiles = 40 * h * math.ceil(w / 128)
-    rounds = tiles / (4 * sms)
+    tiles, row_tiles = 40 * math.ceil(h * w / 128), 40 * h * math.ceil(w / 128)
     floor = fwd_bytes / bw
     print(f"GWC H{h} W{w}: {t * 1e6:6.1f} us, floor {floor * 1e6:5.1f} us ({100 * floor / t:4.1f}%), "
-          f"rounds {rounds:5.2f} (ceil {math.ceil(rounds)}), {t * 1e6 / math.ceil(rounds):4.2f} us per round")
+          f"{tiles} tiles ({row_tiles} by rows), {t * 1e9 / tiles:5.2f} ns per tile")
 for dtype in (torch.float32, torch.bfloat16):
     for c in (12, 24, 48):
         grad = torch.randn(1, 2 * c, 48, 128, 240, device=dev, dtype=dtype)
