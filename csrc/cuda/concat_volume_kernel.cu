@@ -156,7 +156,8 @@ __global__ void __launch_bounds__(kFwdThreads)
 template <int S, typename T>
 __device__ __forceinline__ VecN<T> shifted_whole(const T* p) {
   static_assert(S > 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
-  constexpr int kWords = S * sizeof(T) / 4, kOdd = S * sizeof(T) % 4 != 0;
+  constexpr int kWords = S * sizeof(T) / 4;
+  constexpr bool kOdd = S * sizeof(T) % 4 != 0;
   const uint4 a = cuda::load16_nc(p), b = cuda::load16_nc(p + kN<T>);
   const uint32_t w[8] = {a.x, a.y, a.z, a.w, b.x, b.y, b.z, b.w};
   auto word = [&](int i) {

@@ -54,8 +54,9 @@ void allow_dynamic_smem(Kernel kernel, size_t bytes) {
 }
 
 // The 16 bytes at p, 16-byte aligned global memory that the kernel does not write, by one
-// ld.global.nc.v4.  Unlike a plain vector load, it stays one 16-byte load when only some
-// of its bytes are used, or used shifted.
+// ld.global.nc.v4.  Unlike a plain vector load, nvcc does not split it into one load per
+// element when its elements are used at shifted positions (ptxas may still leave out the
+// words that are not used).
 __device__ __forceinline__ uint4 load16_nc(const void* p) {
   uint4 r;
   asm("ld.global.nc.v4.u32 {%0, %1, %2, %3}, [%4];"

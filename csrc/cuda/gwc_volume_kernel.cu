@@ -25,7 +25,7 @@ using math::acc_t;
 
 constexpr int kVec = 4;            // consecutive x per thread
 constexpr int kTX = 32;            // threads along x
-constexpr int kXT = kVec * kTX;    // x per block tile
+constexpr int kXT = kVec * kTX;    // pixels per tile: of a plane (forward), of a row (backward)
 constexpr int kDPT = 8;            // disparities per thread (a multiple of kVec: alignment)
 constexpr int kWin = kDPT + kVec;  // feature window a thread reads per channel
 constexpr int kCC = 8;             // channels staged per step
@@ -34,17 +34,17 @@ constexpr int kCC = 8;             // channels staged per step
 // Forward.  A persistent grid (a few blocks per SM) walks the tiles: kXT consecutive pixels
 // p = y * W + x of one (b, g) plane, kDB disparities.  A tile may span rows: output (d, p)
 // with x >= d needs right[y][x - d], the flat right[p - d] of the same row, and the outputs
-// with x < d, whose flat window reaches into the row above, are set to 0.  So every tile but
-// a plane's last is full and starts at a multiple of kXT: per-row tiles left a 112-pixel
-// tile per row at W = 240, and on an H200 such partial tiles took about as long as full
-// ones (bench/NOTES.md, the twenty-fifth session).  A tile is computed in stages of kCC channels; the
-// stages' feature rows stream into a ring of kStages shared-memory buffers with
-// asynchronous copies issued kStages - 1 stages ahead, across tile boundaries, so the load
-// latency hides behind the arithmetic and the stores of earlier tiles (Nsight Compute on
-// the first, synchronous version: 28% occupancy and half of the warps' cycles stalled on
-// these loads).  Runs are staged in scalar_t, zero outside the plane, in copies of kE
-// elements: kE * sizeof(scalar_t) = 16 bytes where H * W and the pointers allow, else one
-// element.  Group g is channel offset + g of out, which has out_channels channels.
+// with x < d, whose flat window reaches into the row above, are set to 0.  So every tile
+// but a plane's last is full: with tiles of one row, W = 240 left a 112-pixel tile in each
+// row, and on an H200 such partial tiles took nearly as long as full ones (bench/NOTES.md,
+// the twenty-fifth session).  A tile is computed in stages of kCC channels; the stages'
+// feature runs stream into a ring of kStages shared-memory buffers with asynchronous copies
+// issued kStages - 1 stages ahead, across tile boundaries, so the load latency hides behind
+// the arithmetic and the stores of earlier tiles (Nsight Compute on the first, synchronous
+// version: 28% occupancy and half of the warps' cycles stalled on these loads).  Runs are
+// staged in scalar_t, zero outside the plane, in copies of kE elements: kE *
+// sizeof(scalar_t) = 16 bytes where H * W and the pointers allow, else one element.  Group
+// g is channel offset + g of out, which has out_channels channels.
 constexpr int kTD = 6;
 constexpr int kDB = kTD * kDPT;  // disparities per tile
 constexpr int kThreadsF = kTX * kTD;
