@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# An experiment (issue 3): Nsight Compute metrics of one launch of the concat_volume CUDA
+# backward (`_concat_volume_backward`, H128 W240 D48) in bf16 at C = 12 and 24 and in fp32 at
+# C = 12, for each built tree given (default: this one).  What it is for: the bf16 backward
+# at C = 12 ran at 51% of its floor on an H200 (2026-12-20) and gained neither from more
+# threads nor from flat runs; these say whether DRAM, the L1 (requests and sectors per
+# request), occupancy or the warps' stalls hold it.  Lines "NCU tree dtype C: metric=value".
+#   bash tools/experiments/concat_bwd_ncu.sh [TREE_DIR ...]   (on the device, trees built)
+NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+[ -n "$NCU_BIN" ] || { echo "no ncu"; exit 0; }
+M=gpu__time_duration.sum,dram__bytes_read.sum,dram__bytes_write.sum
+M+=,dram__throughput.avg.pct_of_peak_sustained_elapsed,sm__warps_active.avg.pct_of_peak_sustained_active
+M+=,smsp__inst_executed.sum,smsp__issue_active.avg.pct_of_peak_sustained_elapsed,launch__registers_per_thread
+M+=,l1tex__t_requests_pipe_lsu_mem_global_op_ld.sum,l1tex__t_sectors_pipe_lsu_mem_global_op_ld.sum
+M+=,l1tex__throughput.avg.pct_of_peak_sustained_elapsed,lts__t_sector_hit_rate.pct
+for r in long_scoreboard lg_throttle mio_throttle short_scoreboard wait not_selected selected no_instruction drain; do
+  M+=,smsp__average_warps_issue_stalled_${r}_per_issue_active.ratio
+done
+cat > /tmp/catb_ncu.py <<'PY'
+import sys
+import torch
+import gwc_ops  # noqa: F401  (registers torch.ops.gwc_ops)
+dtype, c = getattr(torch, sys.argv[1]), int(sys.argv[2])
+grad = torch.randn(1, 2 * c, 48, 128, 240, device="cuda", dtype=dtype)
+torch.ops.gwc_ops._concat_volume_backward(grad)
+torch.cuda.synchronize()
+PY
+for dir in "${@:-$PWD}"; do
+  ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || { echo "NCU $dir: not built"; continue; }
+  for run in bfloat16:12 bfloat16:24 float32:12; do
+    IFS=: read -r dtype c <<< "$run"
+    (cd "$dir" && PYTHONPATH=$dir timeout 60 "$NCU_BIN" --clock-control none -k regex:concat_backward \
+       --csv --page raw --metrics "$M" python /tmp/catb_ncu.py "$dtype" "$c" 2>&1) |
+      grep -E '^"' > /tmp/catb_ncu.csv
+    python - "$(basename "$dir") $dtype C$c" <<'PY'
+import csv, sys
+rows = list(csv.reader(open("/tmp/catb_ncu.csv")))
+if len(rows) < 3:
+    print(f"NCU {sys.argv[1]}: no rows"); sys.exit()
+head = rows[0]
+for row in rows[2:]:
+    d = dict(zip(head, row))
+    print(f"NCU {sys.argv[1]}: " + "; ".join(
+        f"{k.replace('smsp__average_warps_issue_stalled_', 'st_').replace('_per_issue_active.ratio', '')}={d[k]}"
+        for k in head if "__" in k))
+PY
+  done
+done
