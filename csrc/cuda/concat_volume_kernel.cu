@@ -120,10 +120,7 @@ __global__ void __launch_bounds__(kFwdThreads)
       // Streaming stores for half types, plain ones otherwise: on an H200 streaming was
       // 1.4-3.1 points of the floor faster in bf16 and plain 0.7-2.1 points faster in fp32,
       // at all three GPU shapes (bench/NOTES.md, 2026-12-19 and 2026-12-20).
-      if constexpr (sizeof(scalar_t) == 2)
-        cuda::store_streaming(reinterpret_cast<Vec*>(o + p), v[u]);
-      else
-        *reinterpret_cast<Vec*>(o + p) = v[u];
+      cuda::store_vec<sizeof(scalar_t) == 2>(reinterpret_cast<Vec*>(o + p), v[u]);
     }
   } else {
     scalar_t v[kFwdUnroll][N];

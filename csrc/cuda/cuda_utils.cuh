@@ -85,6 +85,16 @@ __device__ __forceinline__ void store_streaming(V* p, const V& v) {
   }
 }
 
+// *p = v, with store_streaming where kStreaming, else a plain vector store.
+template <bool kStreaming, typename V>
+__device__ __forceinline__ void store_vec(V* p, const V& v) {
+  if constexpr (kStreaming) {
+    store_streaming(p, v);
+  } else {
+    *p = v;
+  }
+}
+
 // Stores vals[0..4) at p[0..4) with one vector store; p is aligned for Vec4<T>.  With
 // kStreaming the store is st.global.cs (evict-first), for outputs written once and far
 // larger than L2: on the H200 it made the gwc_volume forward 6% faster (bench/NOTES.md).
@@ -93,11 +103,7 @@ __device__ __forceinline__ void store4_aligned(T* p, const T (&vals)[4]) {
   Vec4<T> v;
 #pragma unroll
   for (int j = 0; j < 4; ++j) v.v[j] = vals[j];
-  if constexpr (kStreaming) {
-    store_streaming(reinterpret_cast<Vec4<T>*>(p), v);
-  } else {
-    *reinterpret_cast<Vec4<T>*>(p) = v;
-  }
+  store_vec<kStreaming>(reinterpret_cast<Vec4<T>*>(p), v);
 }
 
 // Stores vals[0..4) at p[0..4) for the elements with x + j < width; one vector store when
