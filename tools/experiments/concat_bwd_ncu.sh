@@ -6,16 +6,15 @@
 # threads nor from flat runs; these say whether DRAM, the L1 (requests and sectors per
 # request), occupancy or the warps' stalls hold it.  Lines "NCU tree dtype C: metric=value".
 #   bash tools/experiments/concat_bwd_ncu.sh [TREE_DIR ...]   (on the device, trees built)
-NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+source "$(dirname "$0")/ncu_lib.sh"
 [ -n "$NCU_BIN" ] || { echo "no ncu"; exit 0; }
 M=gpu__time_duration.sum,dram__bytes_read.sum,dram__bytes_write.sum
 M+=,dram__throughput.avg.pct_of_peak_sustained_elapsed,sm__warps_active.avg.pct_of_peak_sustained_active
 M+=,smsp__inst_executed.sum,smsp__issue_active.avg.pct_of_peak_sustained_elapsed,launch__registers_per_thread
 M+=,l1tex__t_requests_pipe_lsu_mem_global_op_ld.sum,l1tex__t_sectors_pipe_lsu_mem_global_op_ld.sum
 M+=,l1tex__throughput.avg.pct_of_peak_sustained_elapsed,lts__t_sector_hit_rate.pct
-for r in long_scoreboard lg_throttle mio_throttle short_scoreboard wait not_selected selected no_instruction drain; do
-  M+=,smsp__average_warps_issue_stalled_${r}_per_issue_active.ratio
-done
+M+=,$(ncu_stalls long_scoreboard lg_throttle mio_throttle short_scoreboard wait not_selected selected \
+  no_instruction drain)
 cat > /tmp/catb_ncu.py <<'PY'
 import sys
 import torch
@@ -32,17 +31,6 @@ for dir in "${@:-$PWD}"; do
     (cd "$dir" && PYTHONPATH=$dir timeout 60 "$NCU_BIN" --clock-control none -k regex:concat_backward \
        --csv --page raw --metrics "$M" python /tmp/catb_ncu.py "$dtype" "$c" 2>&1) |
       grep -E '^"' > /tmp/catb_ncu.csv
-    python - "$(basename "$dir") $dtype C$c" <<'PY'
-import csv, sys
-rows = list(csv.reader(open("/tmp/catb_ncu.csv")))
-if len(rows) < 3:
-    print(f"NCU {sys.argv[1]}: no rows"); sys.exit()
-head = rows[0]
-for row in rows[2:]:
-    d = dict(zip(head, row))
-    print(f"NCU {sys.argv[1]}: " + "; ".join(
-        f"{k.replace('smsp__average_warps_issue_stalled_', 'st_').replace('_per_issue_active.ratio', '')}={d[k]}"
-        for k in head if "__" in k))
-PY
+    ncu_print "$(basename "$dir") $dtype C$c" /tmp/catb_ncu.csv
   done
 done

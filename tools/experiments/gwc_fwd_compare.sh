@@ -27,12 +27,11 @@ for r in d["rows"]:
 PY
   done
 done
-NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+source "$(dirname "$0")/ncu_lib.sh"
 [ -n "$NCU_BIN" ] || { echo "no ncu"; exit 0; }
 M=gpu__time_duration.sum,dram__bytes_read.sum,dram__bytes_write.sum,dram__throughput.avg.pct_of_peak_sustained_elapsed,sm__warps_active.avg.pct_of_peak_sustained_active,smsp__inst_executed.sum,sm__throughput.avg.pct_of_peak_sustained_elapsed,smsp__issue_active.avg.pct_of_peak_sustained_elapsed,launch__registers_per_thread,lts__t_sector_hit_rate.pct
-for r in long_scoreboard lg_throttle barrier mio_throttle short_scoreboard wait not_selected selected math_pipe_throttle no_instruction branch_resolving drain; do
-  M+=,smsp__average_warps_issue_stalled_${r}_per_issue_active.ratio
-done
+M+=,$(ncu_stalls long_scoreboard lg_throttle barrier mio_throttle short_scoreboard wait not_selected selected \
+  math_pipe_throttle no_instruction branch_resolving drain)
 cat > /tmp/fwd_ncu.py <<'PY'
 import torch
 import gwc_ops
@@ -47,17 +46,5 @@ for t in "${trees[@]}"; do
   (cd "$dir" && GWC_FWD_VARIANT=$var PYTHONPATH=$dir timeout $left "$NCU_BIN" --clock-control none \
      -k regex:gwc_forward --csv --page raw --metrics $M python /tmp/fwd_ncu.py 2>&1) |
     grep -E '^"' > /tmp/ncu_$name.csv
-  python - "$name" <<'PY'
-import csv, sys
-rows = list(csv.reader(open(f"/tmp/ncu_{sys.argv[1]}.csv")))
-if len(rows) < 3:
-    print(f"NCU {sys.argv[1]}: no rows"); sys.exit()
-head = rows[0]
-for row in rows[2:]:
-    d = dict(zip(head, row))
-    keys = [k for k in head if "__" in k]
-    print(f"NCU {sys.argv[1]}: " + "; ".join(
-        f"{k.replace('smsp__average_warps_issue_stalled_', 'st_').replace('_per_issue_active.ratio', '')}={d[k]}"
-        for k in keys))
-PY
+  ncu_print "$name" /tmp/ncu_$name.csv
 done
