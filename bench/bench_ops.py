@@ -69,13 +69,16 @@ def sync(device: str) -> None:
 
 # Scratch that flush_l2 writes, per device.
 _FLUSH: dict[str, torch.Tensor] = {}
+# Seconds of read_flush_buffer from a clean L2, per device (what median_time subtracts).
+_READ_S: dict[str, float] = {}
+# How median_time leaves the L2 around a timed run on CUDA (main's --l2; see median_time).
+L2_MODES = ("dirty", "paid")
 
 
 def flush_l2(device: str) -> None:
     """Writes a buffer of twice the GPU's L2 (at least 256 MB), as triton.testing.do_bench
     does before each run: the timed op then reads its inputs from device memory, as the
-    floors count them.  The flush leaves the L2 full of dirty lines that the op writes back,
-    as the op's own previous run would."""
+    floors count them.  It leaves the L2 full of dirty lines of the buffer."""
     buf = _FLUSH.get(device)
     if buf is None:
         size = max(2 * torch.cuda.get_device_properties(device).L2_cache_size, 256 << 20)
@@ -83,23 +86,63 @@ def flush_l2(device: str) -> None:
     buf.zero_()
 
 
-def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True) -> float:
+def read_flush_buffer(device: str) -> None:
+    """Reads the whole flush buffer: every line the L2 held is evicted (the dirty ones
+    written back) and it is left full of clean lines of the buffer."""
+    torch.amax(_FLUSH[device].view(torch.float32))
+
+
+def _timed_run(fn, device: str, l2: str) -> float:
+    # A ~1 ms spin first keeps the GPU busy while the host queues the flush, the events and
+    # every kernel of fn, so the events time the GPU alone: the flush by itself (~60 us on
+    # an H200) hid less than the host time of a fwd+bwd through autograd, whose rows then
+    # varied up to 4x between runs.
+    torch.cuda._sleep(2_000_000)
+    flush_l2(device)
+    if l2 == "paid":
+        read_flush_buffer(device)
+    start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+    start.record()
+    fn()
+    if l2 == "paid":
+        read_flush_buffer(device)
+    end.record()
+    end.synchronize()
+    return start.elapsed_time(end) / 1e3
+
+
+def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True, l2: str = "dirty") -> float:
     """Median seconds of fn() over reps runs, after warmup runs; on CUDA each run is timed
     with events, queued behind a spin kernel and flush_l2 unless flush is False (an idle
-    GPU: the host's launch is timed too, which only a comparison of the two methods wants)."""
+    GPU: the host's launch is timed too, which only a comparison of the two methods wants).
+
+    l2 (CUDA, flushed): "dirty" times fn from the L2 that flush_l2 leaves, full of dirty
+    lines which fn then writes back, up to the L2's size (50 MB on an H100 or H200) that it
+    never wrote, while fn's own last writes stay in the L2, unpaid.  For an op that writes
+    more than the L2 the two about cancel; one that mostly reads (the concat backward: 71
+    MB read, 1.5 MB written at Scene Flow's bf16 shape) would be charged up to ~12 us at
+    4.2 TB/s for bytes that are not its own (an estimate: tools/experiments/
+    l2_state_probe.py measures it).  "paid" starts from a clean L2 (the flush buffer read
+    after it is written) and ends the timing after another read of the buffer, which
+    writes fn's dirty lines back, less that read's own time from a clean L2 (measured once
+    per device): each byte fn moves is counted once, and no other."""
+    if l2 not in L2_MODES:
+        raise ValueError(f"median_time: l2 must be one of {L2_MODES}, got {l2!r}")
     for _ in range(warmup):
         fn()
     sync(device)
+    subtract = 0.0
+    if device == "cuda" and flush and l2 == "paid":
+        if device not in _READ_S:
+            _READ_S[device] = statistics.median(
+                _timed_run(lambda: None, device, "paid") for _ in range(max(reps, 30))
+            )
+        subtract = _READ_S[device]
     times = []
     for _ in range(reps):
-        if device == "cuda":
-            if flush:
-                # A ~1 ms spin first keeps the GPU busy while the host queues the flush, the
-                # events and every kernel of fn, so the events time the GPU alone: the flush
-                # by itself (~60 us on an H200) hid less than the host time of a fwd+bwd
-                # through autograd, whose rows then varied up to 4x between runs.
-                torch.cuda._sleep(2_000_000)
-                flush_l2(device)
+        if device == "cuda" and flush:
+            times.append(_timed_run(fn, device, l2))
+        elif device == "cuda":
             start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
             start.record()
             fn()
@@ -110,7 +153,7 @@ def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True) -> 
             t0 = time.perf_counter()
             fn()
             times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(times) - subtract
 
 
 def _proc_status_kb(key: str) -> int:
@@ -163,12 +206,12 @@ def fix_malloc_mmap_threshold() -> None:
     libc.mallopt(m_mmap_threshold, 1 << 16)
 
 
-def copy_bandwidth(device: str) -> float:
+def copy_bandwidth(device: str, l2: str = "dirty") -> float:
     """Device-to-device copy bandwidth in bytes/s, counting bytes read plus written."""
     n = (1 << 30) // 4 if device == "cuda" else (1 << 27) // 4
     src = torch.randn(n, device=device)
     dst = torch.empty_like(src)
-    t = median_time(lambda: dst.copy_(src), device, reps=20, warmup=3)
+    t = median_time(lambda: dst.copy_(src), device, reps=20, warmup=3, l2=l2)
     return 2 * src.numel() * 4 / t
 
 
@@ -239,7 +282,7 @@ def make_case(op: str, shape, dtype, device):
     return inputs, fused, ref, others, fwd, fwd + bwd, shape
 
 
-def run_impl(fn, inputs, device, reps, warmup, backward: bool):
+def run_impl(fn, inputs, device, reps, warmup, backward: bool, l2: str = "dirty"):
     if backward:
         leaves = [x.detach().clone().requires_grad_() for x in inputs]
         grad = torch.randn_like(fn(*leaves).detach())
@@ -257,7 +300,7 @@ def run_impl(fn, inputs, device, reps, warmup, backward: bool):
             with torch.no_grad():
                 return fn(*inputs)
 
-    t = median_time(step, device, reps, warmup)
+    t = median_time(step, device, reps, warmup, l2=l2)
     mem = peak_extra_bytes(step, device)
     return t, mem
 
@@ -296,6 +339,10 @@ def main(argv=None) -> int:
     p.add_argument("--no-reference", action="store_true", help="skip the reference loop")
     p.add_argument("--shapes", default=None,
                    help="comma list of shape-name prefixes to run (default: all of the device's)")
+    p.add_argument("--l2", default="dirty", choices=L2_MODES,
+                   help="CUDA: the L2 around each timed run (default dirty: from the flush's"
+                   " dirty lines, as triton.testing.do_bench; paid: from a clean L2, the op's"
+                   " own dirty lines written back and counted; see median_time)")
     p.add_argument("--out", default=str(RESULTS))
     args = p.parse_args(argv)
 
@@ -314,7 +361,7 @@ def main(argv=None) -> int:
     first_shape_ops = (args.compile_first_shape_only or "").split(",")
     if device == "cpu":
         fix_malloc_mmap_threshold()
-    bandwidth = copy_bandwidth(device)
+    bandwidth = copy_bandwidth(device, args.l2)
     name = device_name(device)
     meta = {
         "device": name,
@@ -322,11 +369,13 @@ def main(argv=None) -> int:
         "cuda": torch.version.cuda,
         "threads": torch.get_num_threads(),
         "copy_bandwidth_GBps": bandwidth / 1e9,
+        "l2": args.l2 if device == "cuda" else None,
         "build_info": gwc_ops.build_info(),
         "date": time.strftime("%Y-%m-%d"),
         "THP_MEM_ALLOC_ENABLE": os.environ.get("THP_MEM_ALLOC_ENABLE"),
     }
-    print(f"# {name}, torch {torch.__version__}, copy bandwidth {bandwidth / 1e9:.0f} GB/s")
+    print(f"# {name}, torch {torch.__version__}, copy bandwidth {bandwidth / 1e9:.0f} GB/s"
+          + (f", L2 {args.l2}" if device == "cuda" else ""))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"ops_{slug(name)}"
@@ -349,7 +398,7 @@ def main(argv=None) -> int:
                     for backward in (False, True):
                         floor_bytes = fb_bytes if backward else fwd_bytes
                         try:
-                            t, mem = run_impl(fn, inputs, device, reps, warmup, backward)
+                            t, mem = run_impl(fn, inputs, device, reps, warmup, backward, args.l2)
                         except torch.cuda.OutOfMemoryError:
                             t, mem = float("nan"), -1
                             torch.cuda.empty_cache()
