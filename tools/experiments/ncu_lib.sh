@@ -1,8 +1,11 @@
 # Sourced by the Nsight Compute experiment scripts (gwc_fwd_compare.sh, concat_bwd_ncu.sh).
 # Sets NCU_BIN (empty where no ncu is installed) and defines:
 #   ncu_stalls REASON...   the warps-stalled-per-issue metric of each reason, comma-joined
-#   ncu_print LABEL CSV    a line "NCU LABEL: metric=value; ..." per kernel profiled in CSV,
-#                          the rows of an `ncu --csv --page raw` run (stall metrics as st_R)
+#   ncu_print LABEL CSV [METRICS]
+#                          a line "NCU LABEL: metric=value; ..." per kernel profiled in CSV,
+#                          the rows of an `ncu --csv --page raw` run (stall metrics as st_R);
+#                          only the comma-joined METRICS where given (the raw page also has
+#                          every device attribute and each metric's .min/.max/.avg)
 NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
 ncu_stalls() {
   local r out=
@@ -10,9 +13,10 @@ ncu_stalls() {
   echo "${out#,}"
 }
 ncu_print() {
-  python - "$1" "$2" <<'PY'
+  python - "$1" "$2" "${3:-}" <<'PY'
 import csv, sys
-label, path = sys.argv[1:]
+label, path, wanted = sys.argv[1:]
+wanted = set(wanted.split(",")) - {""}
 rows = list(csv.reader(open(path)))
 if len(rows) < 3:
     print(f"NCU {label}: no rows"); sys.exit()
@@ -21,6 +25,6 @@ for row in rows[2:]:
     d = dict(zip(head, row))
     print(f"NCU {label}: " + "; ".join(
         f"{k.replace('smsp__average_warps_issue_stalled_', 'st_').replace('_per_issue_active.ratio', '')}={d[k]}"
-        for k in head if "__" in k))
+        for k in head if "__" in k and (not wanted or k in wanted)))
 PY
 }
