@@ -92,19 +92,25 @@ def read_flush_buffer(device: str) -> None:
     torch.amax(_FLUSH[device].view(torch.float32))
 
 
-def _timed_run(fn, device: str, l2: str) -> float:
-    # A ~1 ms spin first keeps the GPU busy while the host queues the flush, the events and
-    # every kernel of fn, so the events time the GPU alone: the flush by itself (~60 us on
-    # an H200) hid less than the host time of a fwd+bwd through autograd, whose rows then
-    # varied up to 4x between runs.
-    torch.cuda._sleep(2_000_000)
-    flush_l2(device)
-    if l2 == "paid":
-        read_flush_buffer(device)
+def cuda_run_seconds(fn, device: str, flush: bool = True, clean_start: bool = False,
+                     count_writeback: bool = False) -> float:
+    """Seconds of one run of fn on CUDA, timed with events.  flush: after a spin kernel and
+    flush_l2 (median_time's default); clean_start: then read_flush_buffer, so that fn starts
+    from a clean L2; count_writeback: the timing ends after another read_flush_buffer, which
+    writes fn's dirty lines back (median_time's l2="paid" subtracts that read's time)."""
+    if flush:
+        # A ~1 ms spin first keeps the GPU busy while the host queues the flush, the events
+        # and every kernel of fn, so the events time the GPU alone: the flush by itself (~60
+        # us on an H200) hid less than the host time of a fwd+bwd through autograd, whose
+        # rows then varied up to 4x between runs.
+        torch.cuda._sleep(2_000_000)
+        flush_l2(device)
+        if clean_start:
+            read_flush_buffer(device)
     start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
     start.record()
     fn()
-    if l2 == "paid":
+    if count_writeback:
         read_flush_buffer(device)
     end.record()
     end.synchronize()
@@ -131,24 +137,18 @@ def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True, l2:
     for _ in range(warmup):
         fn()
     sync(device)
+    paid = device == "cuda" and flush and l2 == "paid"
     subtract = 0.0
-    if device == "cuda" and flush and l2 == "paid":
+    if paid:
         if device not in _READ_S:
             _READ_S[device] = statistics.median(
-                _timed_run(lambda: None, device, "paid") for _ in range(max(reps, 30))
+                cuda_run_seconds(lambda: None, device, True, True, True) for _ in range(max(reps, 30))
             )
         subtract = _READ_S[device]
     times = []
     for _ in range(reps):
-        if device == "cuda" and flush:
-            times.append(_timed_run(fn, device, l2))
-        elif device == "cuda":
-            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-            start.record()
-            fn()
-            end.record()
-            end.synchronize()
-            times.append(start.elapsed_time(end) / 1e3)
+        if device == "cuda":
+            times.append(cuda_run_seconds(fn, device, flush, paid, paid))
         else:
             t0 = time.perf_counter()
             fn()
@@ -282,7 +282,9 @@ def make_case(op: str, shape, dtype, device):
     return inputs, fused, ref, others, fwd, fwd + bwd, shape
 
 
-def run_impl(fn, inputs, device, reps, warmup, backward: bool, l2: str = "dirty"):
+def make_step(fn, inputs, backward: bool):
+    """The timed step of fn(*inputs): the forward under no_grad, or forward and backward
+    (of a fixed random output gradient) into fresh leaf copies of the inputs."""
     if backward:
         leaves = [x.detach().clone().requires_grad_() for x in inputs]
         grad = torch.randn_like(fn(*leaves).detach())
@@ -300,6 +302,11 @@ def run_impl(fn, inputs, device, reps, warmup, backward: bool, l2: str = "dirty"
             with torch.no_grad():
                 return fn(*inputs)
 
+    return step
+
+
+def run_impl(fn, inputs, device, reps, warmup, backward: bool, l2: str = "dirty"):
+    step = make_step(fn, inputs, backward)
     t = median_time(step, device, reps, warmup, l2=l2)
     mem = peak_extra_bytes(step, device)
     return t, mem

@@ -40,22 +40,12 @@ REPS = 30
 def clean_start_us(fn) -> float:
     for _ in range(3):
         fn()
-    times = []
-    for _ in range(REPS):
-        torch.cuda._sleep(2_000_000)
-        bench_ops.flush_l2(dev)
-        bench_ops.read_flush_buffer(dev)
-        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        start.record()
-        fn()
-        end.record()
-        end.synchronize()
-        times.append(start.elapsed_time(end) * 1e3)
-    return statistics.median(times)
+    return statistics.median(bench_ops.cuda_run_seconds(fn, dev, clean_start=True)
+                             for _ in range(REPS)) * 1e6
 
 
 def report(name, fn, nbytes, bw):
-    t = {l2: bench_ops.median_time(fn, dev, REPS, 3, l2=l2) * 1e6 for l2 in ("dirty", "paid")}
+    t = {l2: bench_ops.median_time(fn, dev, REPS, 3, l2=l2) * 1e6 for l2 in bench_ops.L2_MODES}
     t["clean"] = clean_start_us(fn)
     floor = nbytes / bw * 1e6
     print(f"L2 {name}: floor {floor:5.1f} us; " + ", ".join(
@@ -82,17 +72,9 @@ def main():
     for op in ("concat_volume", "gwc_volume"):
         for dtype in (torch.bfloat16, torch.float32):
             inputs, fused, _, _, fwd_bytes, train_bytes, _ = bench_ops.make_case(op, sceneflow, dtype, dev)
-            with torch.no_grad():
-                report(f"{op} sceneflow {str(dtype)[6:]} fwd", lambda: fused(*inputs), fwd_bytes, bw)
-            leaves = [x.detach().clone().requires_grad_() for x in inputs]
-            grad = torch.randn_like(fused(*leaves).detach())
-
-            def step():
-                for x in leaves:
-                    x.grad = None
-                fused(*leaves).backward(grad)
-
-            report(f"{op} sceneflow {str(dtype)[6:]} fwd+bwd", step, train_bytes, bw)
+            for backward, nbytes in ((False, fwd_bytes), (True, train_bytes)):
+                report(f"{op} sceneflow {str(dtype)[6:]} {'fwd+bwd' if backward else 'fwd'}",
+                       bench_ops.make_step(fused, inputs, backward), nbytes, bw)
 
 
 if __name__ == "__main__":
