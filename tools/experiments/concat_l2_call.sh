@@ -7,9 +7,12 @@
 # the backward alone and torch's sum over D (scaling_probe.py catb) on both; the concat and
 # cost CUDA tests of pipe; every op's fused rows on base (--l2 paid); Nsight Compute of the
 # concat kernels (base: backward and forward, bf16 C12; pipe: backward).  This tree is not
-# built: only its scripts run.  About 300 s on an H200 (estimated); with less device time
-# left, BUDGET_S=200 still gets the build, the L2 probe and the bench rows.
-#   BUDGET_S=330 bash tools/experiments/concat_l2_call.sh      (on the device)
+# built: only its scripts run.  Each step's timeout is the less of its cap and what the
+# budget leaves beyond the reserve of the steps after it, so with a build of about 120 s
+# the steps get their caps only at the default budget of 570 s: at 330 s the L2 probe
+# would get 10 s.  With less device time than a 570 s call needs, run
+# concat_l2_short.sh instead.
+#   bash tools/experiments/concat_l2_call.sh      (on the device)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-570}; source tools/gpu_common.sh
 echo "=== build $(date +%T)"
 unpack_baseline
