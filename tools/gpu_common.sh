@@ -4,6 +4,7 @@
 # GPU's name to $OUT/gpu.txt, and defines:
 #   left [RESERVE]                 seconds of the budget left, less RESERVE, never under 10
 #                                  (a `timeout 0` would mean no limit)
+#   cap RESERVE MAX                the less of `left RESERVE` and MAX: a step's timeout
 #   build DIR JOBS NAME [FLAGS]    the extension built in place in DIR, nvcc given FLAGS;
 #                                  log /tmp/build_NAME.log; fails with its first errors
 #   unpack TAR DIR                 TAR (a `git archive --prefix=DIR/` of another commit), if it
@@ -12,11 +13,18 @@
 #   fused_rows LOG [WHICH]         the rows of a bench_ops.py log whose impl matches WHICH
 #                                  (default: fused), cut to shape, op, dtype, impl, pass,
 #                                  ms and % of floor
+#   bench_fused DIR NAME SECONDS L2 [OPS]
+#                                  bench_ops.py (no compile, no reference, 30 reps, --l2 L2,
+#                                  OPS a comma list, default all) on the tree built in DIR,
+#                                  under a timeout of SECONDS: results in /tmp/res/NAME, the
+#                                  log appended to $OUT/bench.log under "### NAME", and
+#                                  NAME and the fused rows printed
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
 ROOT=$PWD START=$SECONDS BUDGET=${BUDGET_S:-570}
 left() { local l=$(( BUDGET - (SECONDS - START) - ${1:-0} )); echo $(( l < 10 ? 10 : l )); }
+cap() { local l; l=$(left "$1"); echo $(( l < $2 ? l : $2 )); }
 build() {
   (cd "$1" && MAX_JOBS=$2 NVCC_APPEND_FLAGS="${4:-}" timeout 400 python setup.py build_ext --inplace \
      > "/tmp/build_$3.log" 2>&1) && echo "built $3" \
@@ -26,5 +34,12 @@ unpack() { [ -f "$ROOT/$1" ] && rm -rf "/tmp/$2" && tar -xf "$ROOT/$1" -C /tmp; 
 unpack_baseline() { unpack baseline.tar base; }
 fused_rows() {
   grep -E " (${2:-fused}) " "$1" | grep -v "^|" | awk '{print $1, $6, $7, $8, $9, $10, $12}'
+}
+bench_fused() {
+  mkdir -p /tmp/res
+  (cd "$1" && PYTHONPATH=$1 timeout "$3" python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
+     --no-reference --reps 30 --l2 "$4" ${5:+--ops "$5"} --out "/tmp/res/$2" > "/tmp/bench_$2.log" 2>&1)
+  { echo "### $2"; cat "/tmp/bench_$2.log"; } >> "$OUT/bench.log"
+  echo "$2"; fused_rows "/tmp/bench_$2.log"
 }
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader | tee "$OUT/gpu.txt"

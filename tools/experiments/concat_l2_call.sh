@@ -20,30 +20,22 @@ rm -rf /tmp/pipe && cp -r /tmp/base /tmp/pipe && (cd /tmp/pipe && { git apply "$
 build /tmp/base 8 base & build /tmp/pipe 8 pipe &
 wait
 echo "=== l2 $(date +%T)"
-PYTHONPATH=/tmp/base timeout $(( $(left 250) < 60 ? $(left 250) : 60 )) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
+PYTHONPATH=/tmp/base timeout $(cap 250 60) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
 echo "=== bench $(date +%T)"
-rm -rf /tmp/res; mkdir -p /tmp/res
 for run in base:paid pipe:paid base:dirty; do
   IFS=: read -r name l2 <<< "$run"
-  dir=/tmp/$name
-  ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
-  (cd "$dir" && PYTHONPATH=$dir timeout $(( $(left 200) < 60 ? $(left 200) : 60 )) python "$ROOT/bench/bench_ops.py" --device cuda \
-     --no-compile --no-reference --reps 30 --l2 $l2 --ops concat_volume,cost_volume --out /tmp/res/${name}_$l2 > /tmp/b.log 2>&1)
-  { echo "### $name $l2"; cat /tmp/b.log; } >> "$OUT/bench.log"
-  echo "$name $l2"; fused_rows /tmp/b.log | grep -E "concat|cost"
+  ls /tmp/$name/gwc_ops/_C*.so > /dev/null 2>&1 && bench_fused /tmp/$name ${name}_$l2 $(cap 200 60) $l2 concat_volume,cost_volume
 done
 echo "=== probe $(date +%T)"
 for dir in /tmp/base /tmp/pipe; do
   echo "### $(basename $dir)"
-  PYTHONPATH=$dir timeout $(( $(left 170) < 30 ? $(left 170) : 30 )) python tools/experiments/scaling_probe.py catb 2>&1
+  PYTHONPATH=$dir timeout $(cap 170 30) python tools/experiments/scaling_probe.py catb 2>&1
 done | tee "$OUT/probe.log"
 echo "=== test $(date +%T)"
-(cd /tmp/pipe && PYTHONPATH=/tmp/pipe timeout $(( $(left 130) < 45 ? $(left 130) : 45 )) python -m pytest -q tests/test_cost_volume.py tests/test_ops.py \
+(cd /tmp/pipe && PYTHONPATH=/tmp/pipe timeout $(cap 130 45) python -m pytest -q tests/test_cost_volume.py tests/test_ops.py \
   -p no:cacheprovider --maxfail=30 -k "cuda and (concat or cost)" 2>&1 | tee "$OUT/pytest_pipe.log" | tail -3)
 echo "=== bench all base $(date +%T)"
-(cd /tmp/base && PYTHONPATH=/tmp/base timeout $(( $(left 60) < 100 ? $(left 60) : 100 )) python "$ROOT/bench/bench_ops.py" --device cuda \
-   --no-compile --no-reference --reps 30 --l2 paid --out /tmp/res/base_all > /tmp/b.log 2>&1)
-{ echo "### base all paid"; cat /tmp/b.log; } >> "$OUT/bench.log"; fused_rows /tmp/b.log
+bench_fused /tmp/base base_all $(cap 60 100) paid
 echo "=== ncu $(date +%T)"
 { RUNS="bwd:bfloat16:12 fwd:bfloat16:12" timeout $(left 30) bash tools/experiments/concat_bwd_ncu.sh /tmp/base
   RUNS=bwd:bfloat16:12 timeout $(left 5) bash tools/experiments/concat_bwd_ncu.sh /tmp/pipe; } 2>&1 | tee "$OUT/ncu.log"

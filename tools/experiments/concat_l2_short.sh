@@ -6,22 +6,13 @@
 # the L2 probe gets what the build leaves of the budget, less 30 s, up to 60 s.
 #   BUDGET_S=300 bash tools/experiments/concat_l2_short.sh      (on the device)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-300}; source tools/gpu_common.sh
-cap() { local l; l=$(left "$1"); echo $(( l < $2 ? l : $2 )); }
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 16 base || exit 1
 echo "=== l2 $(date +%T)"
 PYTHONPATH=/tmp/base timeout $(cap 30 60) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
 echo "=== bench $(date +%T)"
-rm -rf /tmp/res; mkdir -p /tmp/res
-for l2 in paid dirty; do
-  (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 10 45) python "$ROOT/bench/bench_ops.py" --device cuda \
-     --no-compile --no-reference --reps 30 --l2 $l2 --ops concat_volume,cost_volume --out /tmp/res/base_$l2 > /tmp/b.log 2>&1)
-  { echo "### base $l2"; cat /tmp/b.log; } >> "$OUT/bench.log"
-  echo "base $l2"; fused_rows /tmp/b.log | grep -E "concat|cost"
-done
+for l2 in paid dirty; do bench_fused /tmp/base base_$l2 $(cap 10 45) $l2 concat_volume,cost_volume; done
 echo "=== bench all base $(date +%T)"
-(cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 5 100) python "$ROOT/bench/bench_ops.py" --device cuda \
-   --no-compile --no-reference --reps 30 --l2 paid --out /tmp/res/base_all > /tmp/b.log 2>&1)
-{ echo "### base all paid"; cat /tmp/b.log; } >> "$OUT/bench.log"; fused_rows /tmp/b.log
+bench_fused /tmp/base base_all $(cap 5 100) paid
 tar -cf "$OUT/results.tar" -C /tmp res
 echo "=== done $(date +%T)"
