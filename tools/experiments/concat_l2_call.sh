@@ -2,9 +2,10 @@
 # run (no GPU could be started).  Two trees of the concat backward: `base` (the commit in
 # baseline.tar, a `git archive --prefix=base/ HEAD > baseline.tar` in the root) and `pipe`
 # (base with concat_bwd_pipe.patch: software-pipelined stages), timed by this tree's
-# bench_ops.py.  In turn: what the L2 flush's dirty lines cost (l2_state_probe.py, on base);
-# the concat and cost_volume fused rows of both with --l2 paid and of base with --l2 dirty;
-# the backward alone and torch's sum over D (scaling_probe.py catb) on both; the concat and
+# bench_ops.py.  In turn: every CUDA test of base (owed since 0567a35 and 314772f changed
+# CUDA source); what the L2 flush's dirty lines cost (l2_state_probe.py, on base); the
+# concat and cost_volume fused rows of both with --l2 paid and of base with --l2 dirty; the
+# backward alone and torch's sum over D (scaling_probe.py catb) on both; the concat and
 # cost CUDA tests of pipe; every op's fused rows on base (--l2 paid); Nsight Compute of the
 # concat kernels (base: backward and forward, bf16 C12; pipe: backward).  This tree is not
 # built: only its scripts run.  Each step's timeout is the less of its cap and what the
@@ -19,6 +20,9 @@ unpack_baseline
 rm -rf /tmp/pipe && cp -r /tmp/base /tmp/pipe && (cd /tmp/pipe && { git apply "$ROOT/tools/experiments/concat_bwd_pipe.patch" || patch -p1 -s < "$ROOT/tools/experiments/concat_bwd_pipe.patch"; }) || echo "PIPE PATCH FAILED"
 build /tmp/base 8 base & build /tmp/pipe 8 pipe &
 wait
+echo "=== test base $(date +%T)"
+(cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 300 100) python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
+  tests/test_ops.py -p no:cacheprovider --maxfail=30 -k cuda 2>&1 | tee "$OUT/pytest_base.log" | tail -3)
 echo "=== l2 $(date +%T)"
 PYTHONPATH=/tmp/base timeout $(cap 250 60) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
 echo "=== bench $(date +%T)"
