@@ -1,13 +1,18 @@
 # The short form of concat_l2_call.sh (issue 3), for a call of 150-350 s, written in the
 # twenty-seventh session and not yet run: the base tree alone (baseline.tar in the root, a
-# `git archive --prefix=base/ HEAD > baseline.tar`), built with all 16 jobs; then the L2
-# probe, the concat and cost_volume fused rows under --l2 paid and --l2 dirty, and every
-# op's fused rows under --l2 paid, as far as the budget reaches.  The reserves are small:
-# the L2 probe gets what the build leaves of the budget, less 30 s, up to 60 s.
+# `git archive --prefix=base/ HEAD > baseline.tar`), built with all 16 jobs; then its CUDA
+# tests (owed since 0567a35 and 314772f changed CUDA source), the L2 probe, the concat and
+# cost_volume fused rows under --l2 paid and --l2 dirty, and every op's fused rows under
+# --l2 paid, as far as the budget reaches.  The reserves are small: the tests get what the
+# build leaves of the budget, less 60 s, up to 90 s; the L2 probe what is left, less 30 s,
+# up to 60 s.
 #   BUDGET_S=300 bash tools/experiments/concat_l2_short.sh      (on the device)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-300}; source tools/gpu_common.sh
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 16 base || exit 1
+echo "=== test $(date +%T)"
+(cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 60 90) python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
+  tests/test_ops.py -p no:cacheprovider --maxfail=30 -k cuda 2>&1 | tee "$OUT/pytest_base.log" | tail -3)
 echo "=== l2 $(date +%T)"
 PYTHONPATH=/tmp/base timeout $(cap 30 60) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
 echo "=== bench $(date +%T)"
