@@ -9,10 +9,10 @@
 # cost CUDA tests of pipe; every op's fused rows on base (--l2 paid); Nsight Compute of the
 # concat kernels (base: backward and forward, bf16 C12; pipe: backward).  This tree is not
 # built: only its scripts run.  Each step's timeout is the less of its cap and what the
-# budget leaves beyond the reserve of the steps after it, so with a build of about 120 s
-# the steps get their caps only at the default budget of 570 s: at 330 s the L2 probe
-# would get 10 s.  With less device time than a 570 s call needs, run
-# concat_l2_short.sh instead.
+# budget leaves beyond the reserve of the steps after it.  With a build of about 120 s,
+# the tests get their 100 s only from a budget of 520 s on (at 330 s they would get 10 s),
+# and the later steps get less than their caps even at the default 570 s.  With less
+# device time than a 550 s call needs, run concat_l2_short.sh instead.
 #   bash tools/experiments/concat_l2_call.sh      (on the device)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-570}; source tools/gpu_common.sh
 echo "=== build $(date +%T)"
