@@ -19,6 +19,10 @@
 #                                  under a timeout of SECONDS: results in /tmp/res/NAME, the
 #                                  log appended to $OUT/bench.log under "### NAME", and
 #                                  NAME and the fused rows printed
+#   op_tests DIR SECONDS LOG [K]   the op, cost-volume and fused-head tests (pytest -k K if
+#                                  given) of the tree built in DIR, under a timeout of
+#                                  SECONDS, at most 30 failures: the log in $OUT/LOG, its
+#                                  last lines printed
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
@@ -41,5 +45,9 @@ bench_fused() {
      --no-reference --reps 30 --l2 "$4" ${5:+--ops "$5"} --out "/tmp/res/$2" > "/tmp/bench_$2.log" 2>&1)
   { echo "### $2"; cat "/tmp/bench_$2.log"; } >> "$OUT/bench.log"
   echo "$2"; fused_rows "/tmp/bench_$2.log"
+}
+op_tests() {
+  (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
+     tests/test_ops.py -p no:cacheprovider --maxfail=30 ${4:+-k "$4"} 2>&1 | tee "$OUT/$3" | tail -4)
 }
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader | tee "$OUT/gpu.txt"

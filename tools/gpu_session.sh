@@ -23,8 +23,7 @@ unpack_baseline && build /tmp/base 4 base &
 unpack extra.tar extra && build /tmp/extra 4 extra &
 build "$ROOT" 12 main || exit 1
 echo "=== test $(date +%T)"
-PYTHONPATH=$ROOT timeout $(cap 40 "$CAP") python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py tests/test_ops.py \
-  -p no:cacheprovider --maxfail=30 ${TEST_K:+-k "$TEST_K"} 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -4
+op_tests "$ROOT" $(cap 40 "$CAP") pytest_ops_cuda.log "${TEST_K:-}"
 echo "=== bench $(date +%T)"
 PYTHONPATH=$ROOT timeout $(left $(( 150 + XR ))) python bench/bench_ops.py --device cuda --no-compile --no-reference --reps 30 \
   --ops $OPS $SHAPES --out "$OUT/main" > "$OUT/bench_main.log" 2>&1

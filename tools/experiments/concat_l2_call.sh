@@ -21,8 +21,7 @@ rm -rf /tmp/pipe && cp -r /tmp/base /tmp/pipe && (cd /tmp/pipe && { git apply "$
 build /tmp/base 8 base & build /tmp/pipe 8 pipe &
 wait
 echo "=== test base $(date +%T)"
-(cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 300 100) python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
-  tests/test_ops.py -p no:cacheprovider --maxfail=30 -k cuda 2>&1 | tee "$OUT/pytest_base.log" | tail -3)
+op_tests /tmp/base $(cap 300 100) pytest_base.log cuda
 echo "=== l2 $(date +%T)"
 PYTHONPATH=/tmp/base timeout $(cap 250 60) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
 echo "=== bench $(date +%T)"

@@ -11,8 +11,7 @@ ROOT=$PWD BUDGET_S=${BUDGET_S:-300}; source tools/gpu_common.sh
 echo "=== build $(date +%T)"
 unpack_baseline && build /tmp/base 16 base || exit 1
 echo "=== test $(date +%T)"
-(cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 60 90) python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
-  tests/test_ops.py -p no:cacheprovider --maxfail=30 -k cuda 2>&1 | tee "$OUT/pytest_base.log" | tail -3)
+op_tests /tmp/base $(cap 60 90) pytest_base.log cuda
 echo "=== l2 $(date +%T)"
 PYTHONPATH=/tmp/base timeout $(cap 30 60) python tools/experiments/l2_state_probe.py 2>&1 | tee "$OUT/l2.log"
 echo "=== bench $(date +%T)"
