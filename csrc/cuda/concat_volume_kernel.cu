@@ -142,20 +142,17 @@ __global__ void __launch_bounds__(kFwdThreads)
   }
 }
 
-// shifted<S>(a, b) of the aligned vectors a at p and b at p + kN, with both read whole
-// (cuda::load16_nc) and shifted as 32-bit words, a byte permute per word where S elements
-// are an odd number of 2-byte units.  From plain vector loads whose elements are then taken
-// S places on, nvcc makes one load per element: in the bf16 backward's right half, 8 loads
-// of 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200 (2026-12-20) whole
-// loads made the bf16 backward 4-9% faster at C = 12, 24 and 48, and the fp32 backward
-// 1-3% slower and the bf16 forward 1-2 points of its floor slower (bench/NOTES.md), so only
-// the backward of 2-byte types uses them.
+// Elements [S, S + kN) of a ++ b, the aligned vectors at p and p + kN read whole
+// (cuda::load16_nc), shifted as 32-bit words, a byte permute per word where S elements are
+// an odd number of 2-byte units.  From plain vector loads whose elements are then taken S
+// places on, nvcc makes one load per element: in the bf16 backward's right half, 8 loads of
+// 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200 (2026-12-20) whole loads
+// made the bf16 backward 4-9% faster at C = 12, 24 and 48 (bench/NOTES.md).
 template <int S, typename T>
-__device__ __forceinline__ VecN<T> shifted_whole(const T* p) {
-  static_assert(S > 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
+__device__ __forceinline__ VecN<T> shift_words(const uint4& a, const uint4& b) {
+  static_assert(S >= 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
   constexpr int kWords = S * sizeof(T) / 4;
   constexpr bool kOdd = S * sizeof(T) % 4 != 0;
-  const uint4 a = cuda::load16_nc(p), b = cuda::load16_nc(p + kN<T>);
   const uint32_t w[8] = {a.x, a.y, a.z, a.w, b.x, b.y, b.z, b.w};
   auto word = [&](int i) {
     return kOdd ? __byte_perm(w[i + kWords], w[i + kWords + 1], 0x5432) : w[i + kWords];
@@ -163,31 +160,55 @@ __device__ __forceinline__ VecN<T> shifted_whole(const T* p) {
   return __builtin_bit_cast(VecN<T>, make_uint4(word(0), word(1), word(2), word(3)));
 }
 
-// Plane S of a group of the backward's right half: s[j] += p[S + j] for j in [0, kN), where
-// p is aligned; one aligned vector for S = 0, else the funnel of two.
-template <int S, typename T>
-__device__ __forceinline__ void add_shifted(const T* p, acc_t<T> (&s)[kN<T>]) {
-  const VecN<T>* a = reinterpret_cast<const VecN<T>*>(p);
-  VecN<T> v;
-  if constexpr (S == 0) {
-    v = a[0];
-  } else if constexpr (sizeof(T) == 2) {
-    v = shifted_whole<S>(p);
-  } else {
-    v = shifted<S>(a[0], a[1]);
-  }
+template <typename T>
+__device__ __forceinline__ void add_vec(const VecN<T>& v, acc_t<T> (&s)[kN<T>]) {
 #pragma unroll
   for (int j = 0; j < kN<T>; ++j) s[j] += acc_t<T>(v.v[j]);
 }
 
-// kN planes d0 + k of the right half, k = 0..kN-1, for a d0 that is a multiple of kN: the
-// terms q[d][x + j + d] of plane d0 + k begin k elements past the aligned address
-// q + (d0 + k) * plane + x + d0.
-template <typename T, int... K>
-__device__ __forceinline__ void add_right_group(const T* p, int64_t plane, acc_t<T> (&s)[kN<T>],
-                                                std::integer_sequence<int, K...>) {
-  (add_shifted<K>(p + K * plane, s), ...);
-}
+// The backward's aligned sums are software-pipelined: a thread's planes go in stages whose
+// loads are all issued before the previous stage is summed, so each thread keeps two stages
+// of loads in flight.  Without it a thread's loop issued 4-9 loads, then waited for them.
+// On an H100 (2026-12-21) it made the backward 1-6% faster in every dtype and C tried
+// (bf16 C = 12: 32.6 -> 30.5 us), summing in the same order as before (bench/NOTES.md).
+//
+// A stage of the left half: planes k = 0..kP-1 at p + k * plane, one aligned vector each.
+template <typename T, int kP>
+struct LeftStage {
+  uint4 w[kP];
+  __device__ __forceinline__ void load(const T* p, int64_t plane) {
+#pragma unroll
+    for (int k = 0; k < kP; ++k) w[k] = cuda::load16_nc(p + k * plane);
+  }
+  __device__ __forceinline__ void add(acc_t<T> (&s)[kN<T>]) const {
+#pragma unroll
+    for (int k = 0; k < kP; ++k) add_vec(__builtin_bit_cast(VecN<T>, w[k]), s);
+  }
+};
+
+// A stage of the right half: planes K0..K1-1 of a group of kN planes d0 + K, for a d0 that
+// is a multiple of kN.  The terms q[d][x + j + d] of plane d0 + K begin K elements past the
+// aligned address p + K * plane, p = q + d0 * plane + x + d0: one aligned vector for K = 0,
+// else elements [K, K + kN) of two.
+template <typename T, int K0, int K1>
+struct RightStage {
+  uint4 w[K1 - K0][2];
+  __device__ __forceinline__ void load(const T* p, int64_t plane) {
+#pragma unroll
+    for (int k = K0; k < K1; ++k) {
+      w[k - K0][0] = cuda::load16_nc(p + k * plane);
+      if (k > 0) w[k - K0][1] = cuda::load16_nc(p + k * plane + kN<T>);
+    }
+  }
+  template <int... K>
+  __device__ __forceinline__ void add(acc_t<T> (&s)[kN<T>],
+                                      std::integer_sequence<int, K...>) const {
+    (add_vec(shift_words<K0 + K, T>(w[K][0], w[K][1]), s), ...);
+  }
+  __device__ __forceinline__ void add(acc_t<T> (&s)[kN<T>]) const {
+    add(s, std::make_integer_sequence<int, K1 - K0>{});
+  }
+};
 
 // Row (b * C + c) * H + y of one input gradient, the left one for blockIdx.z = 0 and the
 // right one for blockIdx.z = 1; a thread takes kN consecutive x (16 bytes), a block
@@ -233,14 +254,23 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
     const int64_t n = std::min(D, x + N);  // planes with d <= x + j for some j
     int64_t d = 0;                         // the planes done so far
     if constexpr (kAligned) {
-      // All N terms of plane d are in the image for d <= x.
-      const int64_t n_full = std::min(D, x + 1);
-#pragma unroll 8
-      for (; d < n_full; ++d) {
-        const Vec v = *reinterpret_cast<const Vec*>(g + d * plane + x);
-#pragma unroll
-        for (int j = 0; j < N; ++j) s[j] += acc(v.v[j]);
+      // All N terms of plane d are in the image for d <= x: stages A and B of kStage
+      // planes in turn, each loaded before the other is summed.
+      constexpr int kStage = 4;
+      const int64_t n_full = std::min(D, x + 1), stages = n_full / kStage;
+      const scalar_t* p = g + x;
+      LeftStage<scalar_t, kStage> A, B;
+      if (stages > 0) A.load(p, plane);
+      for (int64_t i = 0; i < stages; i += 2) {
+        if (i + 1 < stages) B.load(p + (i + 1) * kStage * plane, plane);
+        A.add(s);
+        if (i + 1 < stages) {
+          if (i + 2 < stages) A.load(p + (i + 2) * kStage * plane, plane);
+          B.add(s);
+        }
       }
+      d = stages * kStage;
+      for (; d < n_full; ++d) add_vec(__builtin_bit_cast(Vec, cuda::load16_nc(p + d * plane)), s);
     }
     // The remaining planes, term by term.
     for (; d < n; ++d)
@@ -251,10 +281,22 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
     const int64_t n = std::min(D, W - x);  // planes with x + j + d < W for some j
     int64_t d = 0;
     if constexpr (kAligned) {
-      // All N terms of plane d are in the image for d < W - x - N + 1.
-      const int64_t n_full = std::min(D, W - x - N + 1);
-      for (; d + N <= n_full; d += N)
-        add_right_group(g + d * plane + x + d, plane, s, std::make_integer_sequence<int, N>{});
+      // All N terms of plane d are in the image for d < W - x - N + 1.  The groups of N
+      // planes in halves A (K < N / 2) and B, each loaded before the other is summed.
+      const int64_t groups = std::min(D, W - x - N + 1) / N;
+      const scalar_t* p = g + x;
+      const int64_t step = N * (plane + 1);  // from group d0 to d0 + N
+      RightStage<scalar_t, 0, N / 2> A;
+      RightStage<scalar_t, N / 2, N> B;
+      if (groups > 0) A.load(p, plane);
+      for (int64_t k = 0; k < groups; ++k) {
+        const scalar_t* q = p + k * step;
+        B.load(q, plane);
+        A.add(s);
+        if (k + 1 < groups) A.load(q + step, plane);
+        B.add(s);
+      }
+      d = groups * N;
     }
 #pragma unroll 4
     for (; d < n; ++d)

@@ -1,5 +1,5 @@
-# The short form of concat_l2_call.sh (issue 3), for a call of 150-350 s, written in the
-# twenty-seventh session and not yet run: the base tree alone (baseline.tar in the root, a
+# A call of 150-350 s (issue 3), written in the twenty-seventh session and first run in the
+# thirty-eighth (an H100, BUDGET_S=459: 160 s): the base tree alone (baseline.tar in the root, a
 # `git archive --prefix=base/ HEAD > baseline.tar`), built with all 16 jobs; then its CUDA
 # tests (owed since 0567a35 and 314772f changed CUDA source), the L2 probe, the concat and
 # cost_volume fused rows under --l2 paid and --l2 dirty, and every op's fused rows under
