@@ -142,15 +142,19 @@ __global__ void __launch_bounds__(kFwdThreads)
   }
 }
 
-// Elements [S, S + kN) of a ++ b, the aligned vectors at p and p + kN read whole
-// (cuda::load16_nc), shifted as 32-bit words, a byte permute per word where S elements are
-// an odd number of 2-byte units.  From plain vector loads whose elements are then taken S
-// places on, nvcc makes one load per element: in the bf16 backward's right half, 8 loads of
-// 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200 (2026-12-20) whole loads
-// made the bf16 backward 4-9% faster at C = 12, 24 and 48 (bench/NOTES.md).
+// Elements [S, S + kN) of a ++ b, two aligned vectors read whole (cuda::load16_nc) and
+// shifted as 32-bit words, a byte permute per word where S elements are an odd number of
+// 2-byte units; b is not read for S = 0.  From plain vector loads whose elements are then
+// taken S places on (shifted<S>), nvcc makes one load per element: in the bf16 backward's
+// right half, 8 loads of 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200
+// (2026-12-20) whole loads made the bf16 backward 4-9% faster at C = 12, 24 and 48, but
+// the bf16 forward 1-2 points of its floor slower, so the forward keeps shifted<S>
+// (bench/NOTES.md).
 template <int S, typename T>
 __device__ __forceinline__ VecN<T> shift_words(const uint4& a, const uint4& b) {
   static_assert(S >= 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
+  // RightStage leaves b unloaded for plane 0, so it must not be copied.
+  if constexpr (S == 0) return __builtin_bit_cast(VecN<T>, a);
   constexpr int kWords = S * sizeof(T) / 4;
   constexpr bool kOdd = S * sizeof(T) % 4 != 0;
   const uint32_t w[8] = {a.x, a.y, a.z, a.w, b.x, b.y, b.z, b.w};
