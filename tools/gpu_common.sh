@@ -19,6 +19,14 @@
 #                                  under a timeout of SECONDS: results in /tmp/res/NAME, the
 #                                  log appended to $OUT/bench.log under "### NAME", and
 #                                  NAME and the fused rows printed
+#   compile_words RESERVE L2 WORD...
+#                                  bench_ops.py of this tree with the reference loop and
+#                                  torch.compile(reference) (20 reps, --l2 L2), one process per
+#                                  SHAPES:DTYPES:OPS word (bench_ops.py lists), each under a
+#                                  timeout of `left RESERVE`: each word's rows printed, the
+#                                  logs appended to $OUT/bench_compile.log and the rows merged
+#                                  into $OUT/compile/ (this call's words only: a warm machine
+#                                  keeps /tmp between calls)
 #   op_tests DIR SECONDS LOG [K]   the op, cost-volume and fused-head tests (pytest -k K if
 #                                  given) of the tree built in DIR, under a timeout of
 #                                  SECONDS, at most 30 failures: the log in $OUT/LOG, its
@@ -45,6 +53,20 @@ bench_fused() {
      --no-reference --reps 30 --l2 "$4" ${5:+--ops "$5"} --out "/tmp/res/$2" > "/tmp/bench_$2.log" 2>&1)
   { echo "### $2"; cat "/tmp/bench_$2.log"; } >> "$OUT/bench.log"
   echo "$2"; fused_rows "/tmp/bench_$2.log"
+}
+compile_words() {
+  local reserve=$1 l2=$2 i=0 w shapes dtypes ops log; shift 2
+  rm -rf /tmp/res/compile_*
+  for w; do
+    IFS=: read -r shapes dtypes ops <<< "$w"
+    i=$(( i + 1 )) log=/tmp/res/compile_$i.log
+    mkdir -p /tmp/res && echo "--- $w $(date +%T)"
+    PYTHONPATH=$ROOT timeout "$(left "$reserve")" python "$ROOT/bench/bench_ops.py" --device cuda --reps 20 \
+      --l2 "$l2" --dtypes "$dtypes" --shapes "$shapes" --ops "$ops" --out "/tmp/res/compile_$i" > "$log" 2>&1
+    cat "$log" >> "$OUT/bench_compile.log"
+    fused_rows "$log" 'fused|reference|compile\(reference\)'
+  done
+  ls /tmp/res/compile_*/ops_*.json > /dev/null 2>&1 && python "$ROOT/tools/merge_results.py" "$OUT/compile" /tmp/res/compile_*/ops_*.json
 }
 op_tests() {
   (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \

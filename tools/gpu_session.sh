@@ -37,15 +37,7 @@ if ls /tmp/base/gwc_ops/_C*.so > /dev/null 2>&1; then
 fi
 if [ "${COMPILE_ROWS:-1}" = 1 ]; then
   echo "=== reference and compile $(date +%T)"
-  i=0
-  for run in ${COMPILE_RUNS:-sceneflow:float32:gwc_volume,concat_volume,soft_argmin}; do
-    IFS=: read -r shapes dtypes ops <<< "$run"
-    i=$(( i + 1 ))
-    PYTHONPATH=$ROOT timeout $(left $(( 30 + XR ))) python bench/bench_ops.py --device cuda --reps 20 --dtypes $dtypes \
-      --shapes $shapes --ops $ops --out /tmp/compile_$i >> "$OUT/bench_compile.log" 2>&1
-  done
-  fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)'
-  python tools/merge_results.py "$OUT/compile" /tmp/compile_*/ops_*.json
+  compile_words $(( 30 + XR )) dirty ${COMPILE_RUNS:-sceneflow:float32:gwc_volume,concat_volume,soft_argmin}
 fi
 if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
   echo "=== extra $(date +%T)"

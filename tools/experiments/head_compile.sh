@@ -19,16 +19,6 @@ if [ "${SKIP:-0}" != 1 ]; then
   bench_fused "$ROOT" head_paid $(cap 30 110) paid
 fi
 echo "=== reference and compile $(date +%T)"
-rm -rf /tmp/res/compile_*  # a warm machine keeps /tmp: only this call's words are merged
-i=0
-for w in ${WORDS:-sceneflow:float32:$core sceneflow:bfloat16:$core}; do
-  IFS=: read -r shapes dtypes ops <<< "$w"
-  i=$(( i + 1 ))
-  echo "--- $w $(date +%T)"
-  PYTHONPATH=$ROOT timeout $(left 10) python bench/bench_ops.py --device cuda --reps 20 --l2 paid \
-    --dtypes "$dtypes" --shapes "$shapes" --ops "$ops" --out "/tmp/res/compile_$i" >> "$OUT/bench_compile.log" 2>&1
-  fused_rows "$OUT/bench_compile.log" 'fused|reference|compile\(reference\)' | grep "^$shapes" | grep " $dtypes "
-done
-ls /tmp/res/compile_*/ops_*.json > /dev/null 2>&1 && python tools/merge_results.py "$OUT/compile" /tmp/res/compile_*/ops_*.json
+compile_words 10 paid ${WORDS:-sceneflow:float32:$core sceneflow:bfloat16:$core}
 [ "${SKIP:-0}" != 1 ] && tar -cf "$OUT/results.tar" -C /tmp/res head_paid
 echo "=== done $(date +%T)"
