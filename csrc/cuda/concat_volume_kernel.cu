@@ -1,6 +1,7 @@
-// CUDA kernels of concat_volume.  The forward is a copy, one block per chunk of an output
-// plane (b, channel, d): each thread moves 16-byte vectors and loads all of its values
-// before it stores any.  The backward gives each thread 16 bytes of consecutive elements
+// CUDA kernels of concat_volume.  The forward gives each thread 16 bytes of consecutive
+// elements of one (b, channel) plane of H * W, which it writes into kFwdPlanes consecutive
+// disparity planes of the output after reading its source once (left half) or once per
+// kN planes (right half).  The backward gives each thread 16 bytes of consecutive elements
 // of one row of one input gradient (left or right), each summing its D planes in order:
 // deterministic, no atomics, every gradient element read once.  The volume may be a
 // channel slice of a larger [B, Ctot, D, H, W] buffer (cost_volume).
@@ -20,19 +21,8 @@ namespace {
 
 using math::acc_t;
 
-// The backward's blocks: kLanes threads along x by kRowsPerBlock rows.
-constexpr int kLanes = 32;
-constexpr int kRowsPerBlock = 8;
-
-// Forward: a block copies one chunk of one output plane (b, ch, d) of H * W elements.  The
-// plane is the source plane (left or right feature map, channel ch mod C) shifted right by
-// s = 0 (left) or d (right), with zeros at x < d in both halves, so a plane is one flat
-// copy and consecutive rows need no index decoding of their own.  Each thread loads
-// kFwdUnroll vectors of kN = 16 / sizeof(scalar_t) elements (16 bytes) before it stores
-// any, which keeps four loads in flight per thread however short the rows are (with one
-// warp per row, the W = 128 rows of the train shape left one: 51% of the floor on an H200).
-constexpr int kFwdThreads = 256;
-constexpr int kFwdUnroll = 4;
+// The backward's blocks: kBwdThreads consecutive vectors of a half's rows.
+constexpr int kBwdThreads = 256;
 
 template <typename T>
 constexpr int kN = 16 / sizeof(T) < 2 ? 2 : 16 / sizeof(T);
@@ -42,114 +32,12 @@ struct alignas(kN<T> * sizeof(T)) VecN {
   T v[kN<T>];
 };
 
-// Elements [S, S + kN) of the concatenation a ++ b, for a compile-time S in [0, kN): with
-// the shift known, no element is indexed at run time (which would put a, b and the result
-// in local memory).
-template <int S, typename T>
-__device__ __forceinline__ VecN<T> shifted(const VecN<T>& a, const VecN<T>& b) {
-  VecN<T> r;
-#pragma unroll
-  for (int j = 0; j < kN<T>; ++j) r.v[j] = j + S < kN<T> ? a.v[j + S] : b.v[j + S - kN<T>];
-  return r;
-}
-
-// r = shifted<s>(a, b) for a runtime s in [1, kN): one compile-time case per shift.
-template <typename T, int S = 1>
-__device__ __forceinline__ void funnel(int s, const VecN<T>& a, const VecN<T>& b, VecN<T>& r) {
-  if (s == S) {
-    r = shifted<S>(a, b);
-  } else if constexpr (S + 1 < kN<T>) {
-    funnel<T, S + 1>(s, a, b, r);
-  }
-}
-
-// kAligned: W % kN == 0 and every base pointer 16-byte aligned, so that each vector lies in
-// one row and every output vector (and every source vector of an unshifted plane) can be
-// moved with one aligned access.  Otherwise each element is placed on its own.
-template <typename scalar_t, bool kAligned>
-__global__ void __launch_bounds__(kFwdThreads)
-    concat_forward_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
-                          scalar_t* __restrict__ out, int64_t C, uint32_t plane_elems,
-                          int64_t out_channels, int64_t offset, cuda::IntDivider div_W,
-                          cuda::IntDivider div_D, cuda::IntDivider div_2C) {
-  constexpr int N = kN<scalar_t>;
-  using Vec = VecN<scalar_t>;
-  // plane = (b * 2C + ch) * D + d; blockIdx.y is the chunk of the plane.
-  const uint32_t plane = blockIdx.x;
-  const uint32_t q1 = div_D.div(plane), q2 = div_2C.div(q1);
-  const int64_t D = div_D.divisor, W = div_W.divisor;
-  const int64_t d = plane - q1 * div_D.divisor;
-  const int64_t ch = q1 - q2 * div_2C.divisor;
-  const int64_t b = q2;
-  const bool is_left = ch < C;
-  const int64_t shift = is_left ? 0 : d;  // right half: out[x] = right[x - d]
-  const int64_t x0 = math::first_valid_x(d, W);
-  const scalar_t* src =
-      (is_left ? left : right) + (b * C + (is_left ? ch : ch - C)) * int64_t(plane_elems);
-  scalar_t* o = out + ((b * out_channels + offset + ch) * D + d) * int64_t(plane_elems);
-  const uint32_t first = (blockIdx.y * kFwdUnroll * kFwdThreads + threadIdx.x) * N;
-
-  if constexpr (kAligned) {
-    // The source vector q[0, N) begins sh elements into an aligned vector (the same sh for
-    // the whole block).
-    const int sh = static_cast<int>((N - shift % N) % N);
-    Vec v[kFwdUnroll];
-#pragma unroll
-    for (int u = 0; u < kFwdUnroll; ++u) {
-      const uint32_t p = first + u * kFwdThreads * N;
-      if (p >= plane_elems) break;
-      const int64_t x = p - div_W.div(p) * W;
-      const scalar_t* q = src + p - shift;
-      if (x >= x0 && sh == 0) {
-        v[u] = *reinterpret_cast<const Vec*>(q);
-      } else if (x >= x0) {
-        // Both aligned vectors around q lie in q's row: rows begin and end at multiples of
-        // N, the first vector holds q[0] (x - d >= 0) and the second begins at q + N - sh,
-        // before q's last element.
-        const Vec* a = reinterpret_cast<const Vec*>(q - sh);
-        funnel<scalar_t>(sh, a[0], a[1], v[u]);
-      } else {
-#pragma unroll
-        for (int j = 0; j < N; ++j) v[u].v[j] = x + j >= x0 ? q[j] : scalar_t(0);
-      }
-    }
-#pragma unroll
-    for (int u = 0; u < kFwdUnroll; ++u) {
-      const uint32_t p = first + u * kFwdThreads * N;
-      if (p >= plane_elems) break;
-      // Streaming stores for half types, plain ones otherwise: on an H200 streaming was
-      // 1.4-3.1 points of the floor faster in bf16 and plain 0.7-2.1 points faster in fp32,
-      // at all three GPU shapes (bench/NOTES.md, 2026-12-19 and 2026-12-20).
-      cuda::store_vec<sizeof(scalar_t) == 2>(reinterpret_cast<Vec*>(o + p), v[u]);
-    }
-  } else {
-    scalar_t v[kFwdUnroll][N];
-#pragma unroll
-    for (int u = 0; u < kFwdUnroll; ++u)
-#pragma unroll
-      for (int j = 0; j < N; ++j) {
-        const uint32_t p = first + u * kFwdThreads * N + j;
-        const bool valid = p < plane_elems && p - div_W.div(p) * W >= x0;
-        v[u][j] = valid ? src[p - shift] : scalar_t(0);
-      }
-#pragma unroll
-    for (int u = 0; u < kFwdUnroll; ++u)
-#pragma unroll
-      for (int j = 0; j < N; ++j) {
-        const uint32_t p = first + u * kFwdThreads * N + j;
-        if (p < plane_elems) o[p] = v[u][j];
-      }
-  }
-}
-
 // Elements [S, S + kN) of a ++ b, two aligned vectors read whole (cuda::load16_nc) and
 // shifted as 32-bit words, a byte permute per word where S elements are an odd number of
 // 2-byte units; b is not read for S = 0.  From plain vector loads whose elements are then
-// taken S places on (shifted<S>), nvcc makes one load per element: in the bf16 backward's
-// right half, 8 loads of 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200
-// (2026-12-20) whole loads made the bf16 backward 4-9% faster at C = 12, 24 and 48, but
-// the bf16 forward 1-2 points of its floor slower, so the forward keeps shifted<S>
-// (bench/NOTES.md).
+// taken S places on, nvcc makes one load per element: in the bf16 backward's right half, 8
+// loads of 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200 (2026-12-20)
+// whole loads made the bf16 backward 4-9% faster at C = 12, 24 and 48 (bench/NOTES.md).
 template <int S, typename T>
 __device__ __forceinline__ VecN<T> shift_words(const uint4& a, const uint4& b) {
   static_assert(S >= 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
@@ -162,6 +50,121 @@ __device__ __forceinline__ VecN<T> shift_words(const uint4& a, const uint4& b) {
     return kOdd ? __byte_perm(w[i + kWords], w[i + kWords + 1], 0x5432) : w[i + kWords];
   };
   return __builtin_bit_cast(VecN<T>, make_uint4(word(0), word(1), word(2), word(3)));
+}
+
+// Forward.  A block takes kFwdThreads vectors of kN consecutive elements p = v * kN .. of
+// one (b, ch) plane of H * W and the disparities [d0, d0 + kFwdPlanes); each thread writes
+// its vector into those planes.  Output plane d is the source plane (left or right feature
+// map, channel ch mod C) shifted right by 0 (left half) or d (right half), with zeros at
+// x < d in both halves.  Loading once and storing kFwdPlanes times replaced a block per
+// chunk of one output plane (decode, load and funnel-shift for every output vector): on an
+// H200 (2026-12-21) the bf16 forward at Scene Flow's shape went from 34.9 to 27.8 us under
+// --l2 paid, the fp32 one from 50.2 to 45.8 (bench/NOTES.md).  kFwdPlanes is a multiple of
+// kN of every type, so that the right half's groups of kN planes start aligned (16 planes
+// were within 0.6 us of 8 in bf16 and 1-2 us slower in fp32; streaming stores within 0.4).
+constexpr int kFwdThreads = 256;
+constexpr int kFwdPlanes = 8;
+
+// v with its elements at x + j < x0 set to 0, x0 = math::first_valid_x(d, W).
+template <typename T>
+__device__ __forceinline__ VecN<T> zero_before(VecN<T> v, int64_t x, int64_t x0) {
+#pragma unroll
+  for (int j = 0; j < kN<T>; ++j)
+    if (x + j < x0) v.v[j] = T(0);
+  return v;
+}
+
+// Right-half output planes g0 + K, K in [0, kN), of a thread's vector at x: elements
+// src[p - g0 - K + j] = [kN - K, 2kN - K) of a ++ b, with a the aligned vector at p - g0 - kN
+// and b the one at p - g0.
+template <typename T, int... K>
+__device__ __forceinline__ void store_right_group(T* o, uint32_t plane_elems, const uint4& a,
+                                                  const uint4& b, int64_t g0, int64_t D,
+                                                  int64_t x, int64_t W,
+                                                  std::integer_sequence<int, K...>) {
+  constexpr int N = kN<T>;
+  (
+      [&] {
+        const int64_t d = g0 + K;
+        if (d < D) {
+          const VecN<T> r = K == 0 ? __builtin_bit_cast(VecN<T>, b) : shift_words<(N - K) % N, T>(a, b);
+          const int64_t x0 = math::first_valid_x(d, W);
+          *reinterpret_cast<VecN<T>*>(o + K * int64_t(plane_elems)) = x >= x0 ? r : zero_before(r, x, x0);
+        }
+      }(),
+      ...);
+}
+
+// kAligned: W % kN == 0 and every base pointer 16-byte aligned, so that each vector lies in
+// one row and is moved with aligned accesses.  Otherwise each element is placed on its own.
+// blockIdx.x = chunk + chunks * (dchunk + dchunks * (ch + 2C * b)).
+template <typename scalar_t, bool kAligned>
+__global__ void __launch_bounds__(kFwdThreads)
+    concat_forward_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
+                          scalar_t* __restrict__ out, int64_t C, uint32_t plane_elems,
+                          uint32_t vecs, int64_t D, int64_t out_channels, int64_t offset,
+                          cuda::IntDivider div_W, cuda::IntDivider div_chunks,
+                          cuda::IntDivider div_dchunks, cuda::IntDivider div_2C) {
+  constexpr int N = kN<scalar_t>;
+  using Vec = VecN<scalar_t>;
+  const uint32_t q1 = div_chunks.div(blockIdx.x), q2 = div_dchunks.div(q1), q3 = div_2C.div(q2);
+  const uint32_t chunk = blockIdx.x - q1 * div_chunks.divisor;
+  const int64_t d0 = int64_t(q1 - q2 * div_dchunks.divisor) * kFwdPlanes;
+  const int64_t ch = q2 - q3 * div_2C.divisor, b = q3;
+  const uint32_t v = chunk * kFwdThreads + threadIdx.x;
+  if (v >= vecs) return;
+  const int64_t W = div_W.divisor;
+  const uint32_t p = v * N;
+  const bool is_left = ch < C;
+  const scalar_t* src =
+      (is_left ? left : right) + (b * C + (is_left ? ch : ch - C)) * int64_t(plane_elems);
+  scalar_t* o = out + ((b * out_channels + offset + ch) * D + d0) * int64_t(plane_elems) + p;
+  const int kPlanes = static_cast<int>(std::min<int64_t>(kFwdPlanes, D - d0));
+
+  if constexpr (kAligned) {
+    const int64_t x = p - div_W.div(p) * W;
+    if (is_left) {
+      const Vec s = __builtin_bit_cast(Vec, cuda::load16_nc(src + p));
+#pragma unroll
+      for (int k = 0; k < kFwdPlanes; ++k) {
+        if (k >= kPlanes) break;
+        const int64_t x0 = math::first_valid_x(d0 + k, W);
+        *reinterpret_cast<Vec*>(o + k * int64_t(plane_elems)) = x >= x0 ? s : zero_before(s, x, x0);
+      }
+    } else {
+      // Vectors that begin before the plane hold only elements at x < d (their flat
+      // index is below the row's start p - x), so they are not read.
+      uint4 b_w = p >= d0 ? cuda::load16_nc(src + p - d0) : make_uint4(0, 0, 0, 0);
+#pragma unroll
+      for (int i = 0; i < kFwdPlanes / N; ++i) {
+        if (i * N >= kPlanes) break;
+        const int64_t g0 = d0 + i * N;
+        const uint4 a_w = p >= g0 + N ? cuda::load16_nc(src + p - g0 - N) : make_uint4(0, 0, 0, 0);
+        store_right_group<scalar_t>(o + i * N * int64_t(plane_elems), plane_elems, a_w, b_w, g0,
+                                    D, x, W, std::make_integer_sequence<int, N>{});
+        b_w = a_w;
+      }
+    }
+  } else {
+    // Elements p + j of the plane, each with its own x (a vector may span rows).
+    int64_t x[N];
+    scalar_t s[N];
+#pragma unroll
+    for (int j = 0; j < N; ++j) {
+      const uint32_t e = p + j;
+      x[j] = e < plane_elems ? e - div_W.div(e) * W : -1;
+      s[j] = is_left && x[j] >= 0 ? src[e] : scalar_t(0);
+    }
+    for (int k = 0; k < kPlanes; ++k) {
+      const int64_t d = d0 + k, x0 = math::first_valid_x(d, W);
+#pragma unroll
+      for (int j = 0; j < N; ++j) {
+        if (x[j] < 0) continue;
+        const scalar_t val = x[j] < x0 ? scalar_t(0) : is_left ? s[j] : src[p + j - d];
+        o[k * int64_t(plane_elems) + j] = val;
+      }
+    }
+  }
 }
 
 template <typename T>
@@ -214,9 +217,12 @@ struct RightStage {
   }
 };
 
-// Row (b * C + c) * H + y of one input gradient, the left one for blockIdx.z = 0 and the
-// right one for blockIdx.z = 1; a thread takes kN consecutive x (16 bytes), a block
-// kRowsPerBlock rows and kLanes * kN x.
+// One input gradient, the left one for blockIdx.y = 0 and the right one for blockIdx.y = 1,
+// as rows (b * C + c) * H + y of ceil(W / kN) vectors of kN consecutive x (16 bytes) each; a
+// thread takes one vector, v = blockIdx.x * kBwdThreads + threadIdx.x in row-major order, so
+// that every lane of a warp has one (with a block of 32 lanes by 8 rows, W = 312 left 7 of
+// 32 lanes busy in the second warp of each bf16 row; flat, the bf16 backward at KITTI's shape
+// went from 27.4 to 22.3 us on an H200, 2026-12-21, bench/NOTES.md).
 //   grad_left[x]  = sum_{d <= x} grad[c][d][x]
 //   grad_right[x] = sum_{x + d < W} grad[C + c][d][x + d]
 // Each sum runs over d in increasing order.  The two halves are separate threads: with one
@@ -228,29 +234,30 @@ struct RightStage {
 // the thread's x, so its planes are taken kN at a time, each read as two aligned vectors
 // funnel-shifted by a compile-time amount.
 template <typename scalar_t, bool kAligned>
-__global__ void __launch_bounds__(kLanes* kRowsPerBlock)
+__global__ void __launch_bounds__(kBwdThreads)
     concat_backward_kernel(const scalar_t* __restrict__ grad, scalar_t* __restrict__ grad_left,
-                           scalar_t* __restrict__ grad_right, uint32_t rows, int64_t D,
+                           scalar_t* __restrict__ grad_right, uint32_t vecs, int64_t D,
                            int64_t W, int64_t grad_channels, int64_t offset,
-                           cuda::IntDivider div_H, cuda::IntDivider div_C) {
+                           cuda::IntDivider div_row_vecs, cuda::IntDivider div_H,
+                           cuda::IntDivider div_C) {
   using acc = acc_t<scalar_t>;
   constexpr int N = kN<scalar_t>;
   using Vec = VecN<scalar_t>;
+  const uint32_t v = blockIdx.x * kBwdThreads + threadIdx.x;
+  if (v >= vecs) return;
   // row = (b * C + c) * H + y
-  const uint32_t row = blockIdx.x * kRowsPerBlock + threadIdx.y;
-  if (row >= rows) return;
+  const uint32_t row = div_row_vecs.div(v);
+  const int64_t x = int64_t(v - row * div_row_vecs.divisor) * N;
   const uint32_t q1 = div_H.div(row), q2 = div_C.div(q1);
   const int64_t H = div_H.divisor, C = div_C.divisor;
   const int64_t y = row - q1 * div_H.divisor;
   const int64_t c = q1 - q2 * div_C.divisor;
   const int64_t b = q2;
   const int64_t plane = H * W;
-  const bool right_half = blockIdx.z != 0;
+  const bool right_half = blockIdx.y != 0;
   // Plane d of this half's channel is g[d * plane + x].
   const scalar_t* g =
       grad + ((b * grad_channels + offset + (right_half ? C : 0) + c) * D * H + y) * W;
-  const int64_t x = (int64_t(blockIdx.y) * kLanes + threadIdx.x) * N;
-  if (x >= W) return;
   acc s[N];
 #pragma unroll
   for (int j = 0; j < N; ++j) s[j] = acc(0);
@@ -321,17 +328,6 @@ __global__ void __launch_bounds__(kLanes* kRowsPerBlock)
   }
 }
 
-// kRowsPerBlock rows per block along x; x_blocks blocks along each row; the two halves
-// (left, right) along z.  Rows are 32-bit indices (decoded with IntDivider).
-dim3 row_grid(const char* op, int64_t rows, int64_t x_blocks) {
-  TORCH_CHECK(rows < (int64_t(1) << 31), op, ": ", rows,
-              " image rows exceed the CUDA kernel's 32-bit row index");
-  TORCH_CHECK(x_blocks <= 65535, op, ": width exceeds the CUDA grid limit (", x_blocks,
-              " blocks along a row)");
-  return dim3(static_cast<unsigned>(cuda::ceil_div(rows, kRowsPerBlock)),
-              static_cast<unsigned>(x_blocks), 2);
-}
-
 }  // namespace
 
 template <>
@@ -340,29 +336,31 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_into(
     int64_t channel_offset) {
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   if (l.numel() == 0) return;
-  const int64_t planes = B * 2 * C * max_disp, plane_elems = H * W;
+  const int64_t plane_elems = H * W;
   TORCH_CHECK(plane_elems < (int64_t(1) << 31), "concat_volume: H * W = ", plane_elems,
               " exceeds the CUDA kernel's 32-bit index within an image");
-  TORCH_CHECK(planes < (int64_t(1) << 31), "concat_volume: B * 2C * max_disp = ", planes,
-              " exceeds the CUDA grid limit");
   const int64_t out_channels = out.size(1);
   c10::cuda::CUDAGuard guard(l.device());
   auto stream = c10::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(
       at::kHalf, at::kBFloat16, l.scalar_type(), "concat_volume_cuda", [&] {
         constexpr int N = kN<scalar_t>;
-        const int64_t chunks = cuda::ceil_div(plane_elems, int64_t(N) * kFwdUnroll * kFwdThreads);
-        TORCH_CHECK(chunks <= 65535, "concat_volume: H * W = ", plane_elems,
-                    " exceeds the CUDA grid limit");
-        const dim3 grid(static_cast<unsigned>(planes), static_cast<unsigned>(chunks));
+        const int64_t vecs = cuda::ceil_div(plane_elems, N);
+        const int64_t chunks = cuda::ceil_div(vecs, kFwdThreads);
+        const int64_t dchunks = cuda::ceil_div(max_disp, kFwdPlanes);
+        const int64_t blocks = chunks * dchunks * 2 * C * B;
+        TORCH_CHECK(blocks < (int64_t(1) << 31), "concat_volume: B * 2C * ceil(max_disp / ",
+                    kFwdPlanes, ") * ceil(H * W / ", N * kFwdThreads, ") = ", blocks,
+                    " blocks exceed the CUDA grid limit");
         const bool aligned = cuda::rows_aligned(W, N, sizeof(scalar_t),
                                                 {l.const_data_ptr(), r.const_data_ptr(), out.const_data_ptr()});
         auto kernel = aligned ? concat_forward_kernel<scalar_t, true>
                               : concat_forward_kernel<scalar_t, false>;
-        kernel<<<grid, kFwdThreads, 0, stream>>>(
+        kernel<<<static_cast<unsigned>(blocks), kFwdThreads, 0, stream>>>(
             l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
             out.mutable_data_ptr<scalar_t>(), C, static_cast<uint32_t>(plane_elems),
-            out_channels, channel_offset, cuda::IntDivider(W), cuda::IntDivider(max_disp),
+            static_cast<uint32_t>(vecs), max_disp, out_channels, channel_offset,
+            cuda::IntDivider(W), cuda::IntDivider(chunks), cuda::IntDivider(dchunks),
             cuda::IntDivider(2 * C));
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
@@ -387,11 +385,15 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_backward_from(
             {grad.const_data_ptr(), grad_left.const_data_ptr(), grad_right.const_data_ptr()});
         auto kernel = aligned ? concat_backward_kernel<scalar_t, true>
                               : concat_backward_kernel<scalar_t, false>;
-        kernel<<<row_grid("concat_volume_backward", rows, cuda::ceil_div(W, kLanes * N)),
-                 dim3(kLanes, kRowsPerBlock), 0, stream>>>(
+        const int64_t row_vecs = cuda::ceil_div(W, N), vecs = rows * row_vecs;
+        TORCH_CHECK(vecs < (int64_t(1) << 31), "concat_volume_backward: B * C * H * ceil(W / ", N,
+                    ") = ", vecs, " exceeds the CUDA kernel's 32-bit vector index");
+        const dim3 grid(static_cast<unsigned>(cuda::ceil_div(vecs, kBwdThreads)), 2);
+        kernel<<<grid, kBwdThreads, 0, stream>>>(
             grad.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
-            grad_right.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(rows), D, W,
-            grad_channels, channel_offset, cuda::IntDivider(H), cuda::IntDivider(C));
+            grad_right.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(vecs), D, W,
+            grad_channels, channel_offset, cuda::IntDivider(row_vecs), cuda::IntDivider(H),
+            cuda::IntDivider(C));
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
 }

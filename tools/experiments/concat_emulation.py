@@ -6,17 +6,16 @@ Each emulated thread does what the kernel's thread does, in the same order: the 
 vector starts, the same choice between the aligned, funnel-shifted and term-by-term paths,
 the same loop bounds.  The alignment and in-row claims of the kernel's comments are
 asserted, and both paths are compared exactly (integer-valued inputs) with the formula.
-The word arithmetic of shifted_whole, the backward's funnel shift for 2-byte types (two
-whole 16-byte loads, then 32-bit word selects and byte permutes), is checked byte for byte
-against the element shift.  The kernels themselves are
-tested on a GPU by tests/test_ops.py.
+The word arithmetic of shift_words, the funnel shift of both kernels (two whole 16-byte
+loads, then 32-bit word selects and byte permutes), is checked byte for byte against the
+element shift.  The kernels themselves are tested on a GPU by tests/test_ops.py.
 Run: python concat_emulation.py
 """
 import itertools
 
 import numpy as np
 
-THREADS, UNROLL = 256, 4  # kFwdThreads, kFwdUnroll
+THREADS, PLANES = 256, 8  # kFwdThreads (kBwdThreads too), kFwdPlanes
 
 
 def byte_perm(x, y, selector):
@@ -27,7 +26,7 @@ def byte_perm(x, y, selector):
 
 
 def shifted_words(a, b, s, esize):
-    """The kernel's shifted_whole<S>: elements [s, s + N) of a ++ b (16-byte vectors of
+    """The kernel's shift_words<S>: elements [s, s + N) of a ++ b (16-byte vectors of
     esize-byte elements, as bytes) from the eight 32-bit words of a and b."""
     w = np.frombuffer(a.tobytes() + b.tobytes(), dtype="<u4")
     words, half = s * esize // 4, s * esize % 4
@@ -47,95 +46,125 @@ def check_shifted_words(rng):
             assert shifted_words(a, b, s, esize) == want, (esize, s)
 
 
+def zero_before(v, x, x0):
+    return np.array([v[j] if x + j >= x0 else 0.0 for j in range(len(v))])
+
+
 def forward(l, r, D, N, aligned):
     """concat_forward_kernel: l, r [B, C, H, W] -> [B, 2C, D, H, W]."""
     B, C, H, W = l.shape
     HW = H * W
     out = np.full((B, 2 * C, D, H, W), np.nan)
     of, lf, rf = out.reshape(-1), l.reshape(-1), r.reshape(-1)
-    chunks = -(-HW // (N * UNROLL * THREADS))
-    for plane in range(B * 2 * C * D):
-        q1, d = divmod(plane, D)
-        b, ch = divmod(q1, 2 * C)
+    vecs = -(-HW // N)
+    chunks, dchunks = -(-vecs // THREADS), -(-D // PLANES)
+    assert PLANES % N == 0
+    for block in range(chunks * dchunks * 2 * C * B):
+        q1, chunk = divmod(block, chunks)
+        q2, dchunk = divmod(q1, dchunks)
+        b, ch = divmod(q2, 2 * C)
+        d0 = dchunk * PLANES
         is_left = ch < C
-        shift, x0 = (0 if is_left else d), min(d, W)
         sf = lf if is_left else rf
         src = (b * C + (ch if is_left else ch - C)) * HW
-        o = ((b * 2 * C + ch) * D + d) * HW
-        for chunk, t in itertools.product(range(chunks), range(THREADS)):
-            first = (chunk * UNROLL * THREADS + t) * N
-            ps = [first + u * THREADS * N for u in range(UNROLL)]
+        planes = min(PLANES, D - d0)
+        for t in range(THREADS):
+            v = chunk * THREADS + t
+            if v >= vecs:
+                continue
+            p = v * N
+            o = ((b * 2 * C + ch) * D + d0) * HW + p
             if aligned:
-                sh = (N - shift % N) % N
-                vals = []
-                for p in ps:
-                    if p >= HW:
-                        break
-                    x, q = p % W, src + p - shift
-                    if x >= x0 and sh == 0:
+                x = p % W
+                assert x + N <= W and o % N == 0  # the vector lies in one row
+                if is_left:
+                    assert (src + p) % N == 0
+                    s = sf[src + p:src + p + N]
+                    for k in range(planes):
+                        x0 = min(d0 + k, W)
+                        of[o + k * HW:o + k * HW + N] = s if x >= x0 else zero_before(s, x, x0)
+                else:
+                    def vec(q):  # the aligned vector at plane offset q, unread before the plane
                         assert q % N == 0
-                        v = sf[q:q + N]
-                    elif x >= x0:
-                        a = q - sh
-                        assert a % N == 0 and (a - src) // W == (q - src) // W
-                        assert (a + 2 * N - 1 - src) // W == (q - src) // W
-                        v = sf[a:a + 2 * N][sh:sh + N]
-                    else:
-                        v = np.array([sf[q + j] if x + j >= x0 else 0.0 for j in range(N)])
-                    vals.append((p, v))
-                for p, v in vals:
-                    assert (o + p) % N == 0
-                    of[o + p:o + p + N] = v
+                        return sf[src + q:src + q + N] if q >= 0 else np.zeros(N)
+                    bw = vec(p - d0)
+                    for i in range(PLANES // N):
+                        if i * N >= planes:
+                            break
+                        g0 = d0 + i * N
+                        aw = vec(p - g0 - N)
+                        for k in range(N):
+                            d = g0 + k
+                            if d >= D:
+                                continue
+                            rv = bw if k == 0 else np.concatenate([aw, bw])[N - k:2 * N - k]
+                            x0 = min(d, W)
+                            # what an unread vector stands in for is masked
+                            if p - g0 - N < 0 and k > 0:
+                                assert all(x + j < x0 for j in range(k))
+                            q = o + (i * N + k) * HW
+                            of[q:q + N] = rv if x >= x0 else zero_before(rv, x, x0)
+                        bw = aw
             else:
-                for p, j in itertools.product(ps, range(N)):
-                    if p + j < HW:
-                        of[o + p + j] = sf[src + p + j - shift] if (p + j) % W >= x0 else 0.0
+                xs = [(p + j) % W if p + j < HW else -1 for j in range(N)]
+                s = [sf[src + p + j] if is_left and xs[j] >= 0 else 0.0 for j in range(N)]
+                for k in range(planes):
+                    d = d0 + k
+                    x0 = min(d, W)
+                    for j in range(N):
+                        if xs[j] < 0:
+                            continue
+                        val = 0.0 if xs[j] < x0 else s[j] if is_left else sf[src + p + j - d]
+                        of[o + k * HW + j] = val
     return out
 
 
 def backward(g, N, aligned):
     """concat_backward_kernel: g [B, 2C, D, H, W] -> grad_left, grad_right [B, C, H, W].
-    A thread sums one half's planes: half 0 (left) or 1 (right), the kernel's blockIdx.z."""
+    A thread sums one half's planes: half 0 (left) or 1 (right), the kernel's blockIdx.y;
+    its vector v runs over the half's rows of ceil(W / N) vectors in row-major order."""
     B, C2, D, H, W = g.shape
     C, plane = C2 // 2, H * W
     gf = g.reshape(-1)
     out = [np.full((B, C, H, W), np.nan), np.full((B, C, H, W), np.nan)]
-    for half, row in itertools.product(range(2), range(B * C * H)):
+    row_vecs = -(-W // N)
+    for half, v in itertools.product(range(2), range(B * C * H * row_vecs)):
+        row, xv = divmod(v, row_vecs)
+        x = xv * N
         q1, y = divmod(row, H)
         b, c = divmod(q1, C)
         gp = ((b * C2 + half * C + c) * D * H + y) * W
-        for x in range(0, W, N):
-            s, d = [0.0] * N, 0
-            if half == 0:
-                n = min(D, x + N)
-                if aligned:
-                    for d in range(min(D, x + 1)):
-                        p = gp + d * plane + x
-                        assert p % N == 0
+        s, d = [0.0] * N, 0
+        if half == 0:
+            n = min(D, x + N)
+            if aligned:
+                for d in range(min(D, x + 1)):
+                    p = gp + d * plane + x
+                    assert p % N == 0
+                    for j in range(N):
+                        s[j] += gf[p + j]
+                d = min(D, x + 1)
+            for d in range(d, n):
+                for j in range(N):
+                    if d <= x + j < W:
+                        s[j] += gf[gp + d * plane + x + j]
+        else:
+            n = min(D, W - x)
+            if aligned:
+                while d + N <= min(D, W - x - N + 1):
+                    for k in range(N):
+                        p = gp + (d + k) * plane + x + d  # aligned; terms start k past it
+                        row_start = gp + (d + k) * plane
+                        assert p % N == 0 and p + (2 * N if k else N) - 1 - row_start < W
                         for j in range(N):
-                            s[j] += gf[p + j]
-                    d = min(D, x + 1)
-                for d in range(d, n):
-                    for j in range(N):
-                        if d <= x + j < W:
-                            s[j] += gf[gp + d * plane + x + j]
-            else:
-                n = min(D, W - x)
-                if aligned:
-                    while d + N <= min(D, W - x - N + 1):
-                        for k in range(N):
-                            p = gp + (d + k) * plane + x + d  # aligned; terms start k past it
-                            row_start = gp + (d + k) * plane
-                            assert p % N == 0 and p + (2 * N if k else N) - 1 - row_start < W
-                            for j in range(N):
-                                s[j] += gf[p + j + k]
-                        d += N
-                for d in range(d, n):
-                    for j in range(N):
-                        if x + j + d < W:
-                            s[j] += gf[gp + d * plane + x + j + d]
-            for j in range(min(N, W - x)):
-                out[half][b, c, y, x + j] = s[j]
+                            s[j] += gf[p + j + k]
+                    d += N
+            for d in range(d, n):
+                for j in range(N):
+                    if x + j + d < W:
+                        s[j] += gf[gp + d * plane + x + j + d]
+        for j in range(min(N, W - x)):
+            out[half][b, c, y, x + j] = s[j]
     return tuple(out)
 
 
@@ -161,7 +190,8 @@ def backward_formula(g):
 # (B, C, H, W, D, N): N = 16 / element size (4 fp32, 8 half types, 2 fp64).
 SHAPES = [(1, 2, 3, 8, 5, 4), (2, 3, 5, 16, 13, 8), (1, 1, 2, 4, 9, 4), (1, 2, 40, 128, 6, 4),
           (1, 1, 9, 24, 30, 8), (2, 1, 3, 6, 7, 2), (1, 2, 3, 7, 5, 4), (1, 1, 1, 1, 3, 4),
-          (1, 2, 5, 3, 4, 8), (1, 1, 2, 32, 30, 8), (1, 1, 2, 12, 12, 4)]
+          (1, 2, 5, 3, 4, 8), (1, 1, 2, 32, 30, 8), (1, 1, 2, 12, 12, 4), (1, 1, 3, 312, 50, 8),
+          (2, 1, 3, 10, 21, 2), (1, 1, 40, 56, 17, 8)]
 
 if __name__ == "__main__":
     rng = np.random.default_rng(0)
