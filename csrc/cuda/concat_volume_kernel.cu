@@ -234,12 +234,11 @@ struct RightStage {
 // the thread's x, so its planes are taken kN at a time, each read as two aligned vectors
 // funnel-shifted by a compile-time amount.
 template <typename scalar_t, bool kAligned>
-__global__ void __launch_bounds__(kBwdThreads)
-    concat_backward_kernel(const scalar_t* __restrict__ grad, scalar_t* __restrict__ grad_left,
-                           scalar_t* __restrict__ grad_right, uint32_t vecs, int64_t D,
-                           int64_t W, int64_t grad_channels, int64_t offset,
-                           cuda::IntDivider div_row_vecs, cuda::IntDivider div_H,
-                           cuda::IntDivider div_C) {
+__device__ __forceinline__ void concat_backward(
+    const scalar_t* __restrict__ grad, scalar_t* __restrict__ grad_left,
+    scalar_t* __restrict__ grad_right, uint32_t vecs, int64_t D, int64_t W,
+    int64_t grad_channels, int64_t offset, cuda::IntDivider div_row_vecs,
+    cuda::IntDivider div_H, cuda::IntDivider div_C) {
   using acc = acc_t<scalar_t>;
   constexpr int N = kN<scalar_t>;
   using Vec = VecN<scalar_t>;
@@ -328,6 +327,50 @@ __global__ void __launch_bounds__(kBwdThreads)
   }
 }
 
+// The backward's arguments, one struct so that its two kernels below share them.
+template <typename scalar_t>
+struct BackwardArgs {
+  const scalar_t* grad;
+  scalar_t* grad_left;
+  scalar_t* grad_right;
+  uint32_t vecs;
+  int64_t D, W, grad_channels, offset;
+  cuda::IntDivider div_row_vecs, div_H, div_C;
+};
+
+template <typename scalar_t, bool kAligned>
+__device__ __forceinline__ void concat_backward(const BackwardArgs<scalar_t>& a) {
+  concat_backward<scalar_t, kAligned>(a.grad, a.grad_left, a.grad_right, a.vecs, a.D, a.W,
+                                      a.grad_channels, a.offset, a.div_row_vecs, a.div_H, a.div_C);
+}
+
+// For 2-byte types ptxas is asked for 3 blocks of 256 per SM (up to 80 registers, where
+// left free it takes 78): so built, the bf16 backward alone was 7% faster on an H200 (an
+// experimental copy) and the bf16 concat fwd+bwd 3% faster on two H100s (2026-12-21,
+// bench/NOTES.md).  Other types keep ptxas's own choice (asked for even one block per SM,
+// it gives fp32 94 registers, two blocks).
+template <typename scalar_t, bool kAligned>
+__global__ void __launch_bounds__(kBwdThreads, 3)
+    concat_backward_kernel_2byte(const BackwardArgs<scalar_t> a) {
+  concat_backward<scalar_t, kAligned>(a);
+}
+
+template <typename scalar_t, bool kAligned>
+__global__ void __launch_bounds__(kBwdThreads) concat_backward_kernel(const BackwardArgs<scalar_t> a) {
+  concat_backward<scalar_t, kAligned>(a);
+}
+
+// The backward kernel for scalar_t's size and the inputs' alignment.
+template <typename scalar_t>
+auto backward_kernel(bool aligned) {
+  if constexpr (sizeof(scalar_t) == 2) {
+    return aligned ? concat_backward_kernel_2byte<scalar_t, true>
+                   : concat_backward_kernel_2byte<scalar_t, false>;
+  } else {
+    return aligned ? concat_backward_kernel<scalar_t, true> : concat_backward_kernel<scalar_t, false>;
+  }
+}
+
 }  // namespace
 
 template <>
@@ -383,17 +426,17 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_backward_from(
         const bool aligned = cuda::rows_aligned(
             W, N, sizeof(scalar_t),
             {grad.const_data_ptr(), grad_left.const_data_ptr(), grad_right.const_data_ptr()});
-        auto kernel = aligned ? concat_backward_kernel<scalar_t, true>
-                              : concat_backward_kernel<scalar_t, false>;
+        auto kernel = backward_kernel<scalar_t>(aligned);
         const int64_t row_vecs = cuda::ceil_div(W, N), vecs = rows * row_vecs;
         TORCH_CHECK(vecs < (int64_t(1) << 31), "concat_volume_backward: B * C * H * ceil(W / ", N,
                     ") = ", vecs, " exceeds the CUDA kernel's 32-bit vector index");
         const dim3 grid(static_cast<unsigned>(cuda::ceil_div(vecs, kBwdThreads)), 2);
-        kernel<<<grid, kBwdThreads, 0, stream>>>(
+        const BackwardArgs<scalar_t> args{
             grad.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(),
             grad_right.mutable_data_ptr<scalar_t>(), static_cast<uint32_t>(vecs), D, W,
             grad_channels, channel_offset, cuda::IntDivider(row_vecs), cuda::IntDivider(H),
-            cuda::IntDivider(C));
+            cuda::IntDivider(C)};
+        kernel<<<grid, kBwdThreads, 0, stream>>>(args);
         C10_CUDA_KERNEL_LAUNCH_CHECK();
       });
 }

@@ -6,17 +6,17 @@
 # built side by side; this tree's CUDA tests (ops, cost volume, fused head, then model and
 # checkpoint); the concat_volume and cost_volume fused rows of both trees under --l2 paid
 # and dirty, in turn; then every op's fused rows of this tree under --l2 paid.
-#   BUDGET_S=540 bash tools/experiments/concat_land.sh      (on the device)
+#   BUDGET_S=540 bash tools/experiments/concat_land.sh      (on the device; SKIP_TESTS=1: no tests)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-540}; source tools/gpu_common.sh
 echo "=== build $(date +%T)"
 build "$ROOT" 10 head &
 unpack_baseline && build /tmp/base 6 base &
 wait
 ls "$ROOT"/gwc_ops/_C*.so > /dev/null 2>&1 || exit 1
-echo "=== test $(date +%T)"
+echo "=== test $(date +%T)"; [ "${SKIP_TESTS:-0}" = 1 ] || {
 op_tests "$ROOT" $(cap 240 150) pytest_cuda.log cuda
 PYTHONPATH=$ROOT timeout $(cap 240 90) python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \
-  -p no:cacheprovider 2>&1 | tee "$OUT/pytest_model_cuda.log" | tail -2
+  -p no:cacheprovider 2>&1 | tee "$OUT/pytest_model_cuda.log" | tail -2; }
 echo "=== bench $(date +%T)"
 for l2 in paid dirty; do
   bench_fused "$ROOT" head_$l2 $(cap 150 45) $l2 concat_volume,cost_volume
