@@ -106,6 +106,7 @@ __global__ void __launch_bounds__(kFwdThreads)
                           cuda::IntDivider div_W, cuda::IntDivider div_chunks,
                           cuda::IntDivider div_dchunks, cuda::IntDivider div_2C) {
   constexpr int N = kN<scalar_t>;
+  static_assert(kFwdPlanes % N == 0, "a block's planes start a group of kN");
   using Vec = VecN<scalar_t>;
   const uint32_t q1 = div_chunks.div(blockIdx.x), q2 = div_dchunks.div(q1), q3 = div_2C.div(q2);
   const uint32_t chunk = blockIdx.x - q1 * div_chunks.divisor;
