@@ -3,8 +3,8 @@ plain streaming write and read of the same bytes (concat_ceilings.cu): how far e
 is from what any kernel that short can reach on the card.
 
 Builds concat_ceilings.cu as its own extension (ninja, under /tmp/concat_ceilings_build),
-then times under both L2 modes of bench_ops.median_time (30 runs, median), at the three GPU
-shapes of bench_ops.py with GwcNet-gc's C = 12 concat features and D = 48, in bf16 and
+then times under both L2 modes of bench_ops.median_time (30 runs, median), at the cases
+and floors of bench_ops.make_case("concat_volume", ...) for its GPU shapes, in bf16 and
 fp32: the forward beside `out.zero_()` and write_ceiling (4 and 16 vectors per thread), the
 backward beside read_ceiling of its gradient (4, 8 and 16).  Lines "CC shape dtype what: l2
 us (% of floor), ...", each against the op's floor at the copy bandwidth of that L2 mode.
@@ -41,25 +41,23 @@ def line(label, fn, nbytes):
         f"{l2} {t[l2] * 1e6:6.1f} us ({100 * nbytes / bw[l2] / t[l2]:5.1f}%)" for l2 in t), flush=True)
 
 
-shapes = {"sceneflow": (1, 128, 240), "train": (8, 64, 128), "kitti": (1, 96, 312)}
 only = set(os.environ.get("CC_SHAPES", "").split(",")) - {""}
-for name, (b, h, w) in shapes.items():
+for name, shape in bench_ops.GPU_SHAPES.items():
+    name = name.split()[0]
     if only and name not in only:
         continue
     for dtype in (torch.bfloat16, torch.float32):
-        c, d = 12, 48
-        es = torch.empty((), dtype=dtype).element_size()
-        left, right = (torch.randn(b, c, h, w, device=dev, dtype=dtype) for _ in range(2))
-        feat, vol = b * c * h * w, b * 2 * c * d * h * w
-        fwd_bytes, bwd_bytes = (2 * feat + vol) * es, (vol + 2 * feat) * es
-        out = torch.empty(b, 2 * c, d, h, w, device=dev, dtype=dtype)
+        (left, right), fused, _, _, fwd_bytes, train_bytes, _ = bench_ops.make_case(
+            "concat_volume", shape, dtype, dev)
+        out = fused(left, right)
         grad = torch.randn_like(out)
         tag = f"{name} {str(dtype)[6:]}"
-        line(f"{tag} fwd library", lambda: ops.concat_volume(left, right, d), fwd_bytes)
+        line(f"{tag} fwd library", lambda: fused(left, right), fwd_bytes)
         line(f"{tag} fwd ceiling zero_", lambda: out.zero_(), fwd_bytes)
         for u in (4, 16):
             line(f"{tag} fwd ceiling write u{u}", lambda u=u: ext.write_ceiling(out, u), fwd_bytes)
+        bwd_bytes = train_bytes - fwd_bytes
         line(f"{tag} bwd library", lambda: ops._concat_volume_backward(grad), bwd_bytes)
-        sink = torch.empty(grad.numel() * es // 16 // 4 + 256, device=dev)
+        sink = torch.empty(grad.numel() * grad.element_size() // 16 // 4 + 256, device=dev)
         for u in (4, 8, 16):
             line(f"{tag} bwd ceiling read u{u}", lambda u=u: ext.read_ceiling(grad, sink, u), bwd_bytes)
