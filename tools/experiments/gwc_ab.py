@@ -1,0 +1,121 @@
+"""Bit-for-bit comparison of two builds of the gwc_volume CUDA kernels (issue 3).
+
+A kernel change that keeps every output's summation order (a new thread mapping, copy or
+loop structure) must give the same bits as the kernel before it.  Both builds register the
+same torch ops, so each runs in its own process:
+
+  PYTHONPATH=TREE_A python gwc_ab.py --save a.pt
+  PYTHONPATH=TREE_B python gwc_ab.py --save b.pt
+  python gwc_ab.py --compare a.pt b.pt        (exit status 1 on any difference)
+
+--save writes, for every case below, two digests of the bits of gwc_volume's forward and
+both input gradients (for a fixed random output gradient), and of cost_volume's forward
+and gradients, computed from seeded inputs on --device (the benchmark shapes' volumes are
+GBs, too much to write whole).  The cases are the test suite's awkward shapes, the three
+benchmark shapes, many planes (D > kXT) and storage offsets of one element (no vector path).
+"""
+import argparse
+import sys
+import zlib
+
+import torch
+
+# (B, C, H, W, max_disp, num_groups)
+SHAPES = [
+    (1, 8, 5, 7, 3, 2), (2, 6, 4, 5, 9, 3), (1, 5, 3, 6, 2, 1), (2, 16, 3, 133, 50, 2),
+    (1, 20, 2, 37, 13, 1), (1, 18, 2, 21, 8, 2), (1, 8, 3, 24, 11, 2), (2, 16, 3, 136, 50, 4),
+    (1, 40, 2, 40, 13, 2), (2, 8, 200, 16, 5, 2), (1, 2, 2, 1030, 70, 1), (1, 24, 3, 256, 200, 3),
+    (1, 16, 4, 264, 129, 2), (1, 320, 128, 240, 48, 40), (8, 320, 64, 128, 48, 40),
+    (1, 320, 96, 312, 48, 40),
+]
+DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]
+CONCAT_CHANNELS = 12
+
+
+def offset_one(t):
+    """t's values in a tensor one element into its storage (so that no row is aligned)."""
+    flat = torch.empty(t.numel() + 1, dtype=t.dtype, device=t.device)
+    view = flat[1:].view(t.shape)
+    view.copy_(t)
+    return view
+
+
+def cases(small):
+    for shape in SHAPES:
+        for dtype in DTYPES:
+            big = shape[1] * shape[2] * shape[3] > 10**6
+            if big and small:
+                continue
+            if big and dtype == torch.float64:
+                continue
+            for offset in (False, True) if not big else (False,):
+                yield shape, dtype, offset
+
+
+def digest(t):
+    """Two int64 sums of t's bit patterns, plain and position-weighted (wrapping)."""
+    as_int = {2: torch.int16, 4: torch.int32, 8: torch.int64}[t.element_size()]
+    bits = t.detach().contiguous().view(as_int).reshape(-1).to(torch.int64)
+    weights = torch.arange(bits.numel(), device=bits.device) % 1000003 + 1
+    return [int(bits.sum()), int((bits * weights).sum())]
+
+
+def save(path, device, small):
+    import gwc_ops
+
+    results = {}
+    for shape, dtype, offset in cases(small):
+        b, c, h, w, d, g = shape
+        key = f"B{b}C{c}H{h}W{w}D{d}G{g} {str(dtype)[6:]}{' offset' if offset else ''}"
+        gen = torch.Generator(device=device).manual_seed(zlib.crc32(key.encode()))
+        make = lambda *s: torch.randn(*s, generator=gen, device=device).to(dtype)  # noqa: E731
+        left, right = make(b, c, h, w), make(b, c, h, w)
+        cl, cr = make(b, CONCAT_CHANNELS, h, w), make(b, CONCAT_CHANNELS, h, w)
+        if offset:
+            left, right, cl, cr = map(offset_one, (left, right, cl, cr))
+        ins = [t.detach().requires_grad_() for t in (left, right)]
+        out = gwc_ops.gwc_volume(*ins, d, g)
+        go = make(*out.shape)
+        results[key + " gwc"] = [digest(t) for t in [out, *torch.autograd.grad(out, ins, go)]]
+        del out, go
+        ins = [t.detach().requires_grad_() for t in (left, right, cl, cr)]
+        out = gwc_ops.cost_volume(*ins, d, g)
+        go = make(*out.shape)
+        results[key + " cost"] = [digest(t) for t in [out, *torch.autograd.grad(out, ins, go)]]
+        del out, go
+    torch.save(results, path)
+    print(f"saved {len(results)} cases to {path}")
+
+
+def compare(path_a, path_b):
+    a, b = torch.load(path_a, weights_only=True), torch.load(path_b, weights_only=True)
+    if a.keys() != b.keys():
+        print("the two files hold different cases")
+        return 1
+    bad = 0
+    for key in a:
+        for name, da, db in zip(("out", "grad 0", "grad 1", "grad 2", "grad 3"), a[key], b[key]):
+            if da != db:
+                bad += 1
+                print(f"DIFFERS {key} {name}")
+    print(f"{len(a)} cases compared, {bad} tensors differ")
+    return 1 if bad else 0
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--save", metavar="FILE")
+    group.add_argument("--compare", nargs=2, metavar=("A", "B"))
+    parser.add_argument("--device", default="cuda", help="where --save computes (default cuda)")
+    parser.add_argument("--small", action="store_true",
+                        help="--save: leave out the benchmark shapes")
+    args = parser.parse_args()
+    if args.save:
+        save(args.save, args.device, args.small)
+        return 0
+    return compare(*args.compare)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
