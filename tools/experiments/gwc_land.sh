@@ -12,6 +12,8 @@
 # built, compared, timed and profiled beside the other two.
 #   BUDGET_S=540 bash tools/experiments/gwc_land.sh      (on the device; SKIP_TESTS=1: no tests)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-540}; source tools/gpu_common.sh
+# Each step's timeout leaves the least time the later steps need (a short BUDGET_S drops
+# the model tests, every op's rows and the profiles first).
 echo "=== build $(date +%T)"
 if [ -n "${EXTRA_PATCH:-}" ]; then  # copied before this tree's build writes into it
   rm -rf /tmp/extra && mkdir /tmp/extra
@@ -26,23 +28,23 @@ wait
 ls "$ROOT"/gwc_ops/_C*.so > /dev/null 2>&1 || exit 1
 echo "=== bitwise $(date +%T)"
 AB=$ROOT/tools/experiments/gwc_ab.py
-(PYTHONPATH=$ROOT timeout $(cap 400 60) python "$AB" --save /tmp/ab_head.pt) 2>&1 | tail -3
-[ -d /tmp/base ] && (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 380 60) python "$AB" --save /tmp/ab_base.pt) 2>&1 | tail -3
+(PYTHONPATH=$ROOT timeout $(cap 190 60) python "$AB" --save /tmp/ab_head.pt) 2>&1 | tail -3
+[ -d /tmp/base ] && (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 165 60) python "$AB" --save /tmp/ab_base.pt) 2>&1 | tail -3
 python "$AB" --compare /tmp/ab_base.pt /tmp/ab_head.pt 2>&1 | tee "$OUT/bitwise.log" | tail -15
 if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
-  (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(cap 360 60) python "$AB" --save /tmp/ab_extra.pt) 2>&1 | tail -3
+  (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(cap 150 60) python "$AB" --save /tmp/ab_extra.pt) 2>&1 | tail -3
   { echo "--- extra"; python "$AB" --compare /tmp/ab_base.pt /tmp/ab_extra.pt; } 2>&1 | tee -a "$OUT/bitwise.log" | tail -15
 fi
 echo "=== test $(date +%T)"; [ "${SKIP_TESTS:-0}" = 1 ] || {
-op_tests "$ROOT" $(cap 260 150) pytest_cuda.log cuda
-PYTHONPATH=$ROOT timeout $(cap 240 90) python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \
+op_tests "$ROOT" $(cap 95 150) pytest_cuda.log cuda
+PYTHONPATH=$ROOT timeout $(cap 100 90) python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \
   -p no:cacheprovider 2>&1 | tee "$OUT/pytest_model_cuda.log" | tail -2; }
 echo "=== bench $(date +%T)"
-bench_fused "$ROOT" head_paid $(cap 170 50) paid gwc_volume,cost_volume
-[ -d /tmp/base ] && bench_fused /tmp/base base_paid $(cap 120 50) paid gwc_volume,cost_volume
-ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1 && bench_fused /tmp/extra extra_paid $(cap 110 50) paid gwc_volume,cost_volume
+bench_fused "$ROOT" head_paid $(cap 100 50) paid gwc_volume,cost_volume
+[ -d /tmp/base ] && bench_fused /tmp/base base_paid $(cap 50 50) paid gwc_volume,cost_volume
+ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1 && bench_fused /tmp/extra extra_paid $(cap 5 50) paid gwc_volume,cost_volume
 echo "=== bench all $(date +%T)"
-bench_fused "$ROOT" head_all $(cap 60 110) paid
+bench_fused "$ROOT" head_all $(cap 5 110) paid
 tar -cf "$OUT/results.tar" -C /tmp/res $(cd /tmp/res && ls -d head_* base_* extra_* 2>/dev/null)
 echo "=== ncu $(date +%T)"
 source "$ROOT/tools/experiments/ncu_lib.sh"
