@@ -31,6 +31,9 @@
 #                                  given) of the tree built in DIR, under a timeout of
 #                                  SECONDS, at most 30 failures: the log in $OUT/LOG, its
 #                                  last lines printed
+#   model_tests DIR SECONDS LOG    the CUDA tests of test_model and test_checkpoint of the
+#                                  tree built in DIR, under a timeout of SECONDS: the log in
+#                                  $OUT/LOG, its last lines printed
 set -uo pipefail
 OUT=${OUT:-$PWD/gpu_out}; mkdir -p "$OUT"
 export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0} PYTHONUNBUFFERED=1 CUDA_HOME=${CUDA_HOME:-/usr/local/cuda}
@@ -71,5 +74,9 @@ compile_words() {
 op_tests() {
   (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
      tests/test_ops.py -p no:cacheprovider --maxfail=30 ${4:+-k "$4"} 2>&1 | tee "$OUT/$3" | tail -4)
+}
+model_tests() {
+  (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \
+     -p no:cacheprovider 2>&1 | tee "$OUT/$3" | tail -2)
 }
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader | tee "$OUT/gpu.txt"

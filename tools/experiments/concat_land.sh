@@ -15,8 +15,7 @@ wait
 ls "$ROOT"/gwc_ops/_C*.so > /dev/null 2>&1 || exit 1
 echo "=== test $(date +%T)"; [ "${SKIP_TESTS:-0}" = 1 ] || {
 op_tests "$ROOT" $(cap 240 150) pytest_cuda.log cuda
-PYTHONPATH=$ROOT timeout $(cap 240 90) python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \
-  -p no:cacheprovider 2>&1 | tee "$OUT/pytest_model_cuda.log" | tail -2; }
+model_tests "$ROOT" $(cap 240 90) pytest_model_cuda.log; }
 echo "=== bench $(date +%T)"
 for l2 in paid dirty; do
   bench_fused "$ROOT" head_$l2 $(cap 150 45) $l2 concat_volume,cost_volume

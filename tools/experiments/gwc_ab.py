@@ -11,41 +11,27 @@ same torch ops, so each runs in its own process:
 --save writes, for every case below, two digests of the bits of gwc_volume's forward and
 both input gradients (for a fixed random output gradient), and of cost_volume's forward
 and gradients, computed from seeded inputs on --device (the benchmark shapes' volumes are
-GBs, too much to write whole).  The cases are the test suite's awkward shapes, the three
-benchmark shapes, many planes (D > kXT) and storage offsets of one element (no vector path).
+GBs, too much to write whole).  The cases are tests/test_ops.py's awkward shapes, more
+planes than a CUDA x tile (D > kXT), bench_ops.py's three GPU shapes, and storage offsets
+of one element (no vector path) at all but the GPU shapes.
 """
 import argparse
 import sys
 import zlib
+from pathlib import Path
 
 import torch
 
-# (B, C, H, W, max_disp, num_groups)
-SHAPES = [
-    (1, 8, 5, 7, 3, 2), (2, 6, 4, 5, 9, 3), (1, 5, 3, 6, 2, 1), (2, 16, 3, 133, 50, 2),
-    (1, 20, 2, 37, 13, 1), (1, 18, 2, 21, 8, 2), (1, 8, 3, 24, 11, 2), (2, 16, 3, 136, 50, 4),
-    (1, 40, 2, 40, 13, 2), (2, 8, 200, 16, 5, 2), (1, 2, 2, 1030, 70, 1), (1, 24, 3, 256, 200, 3),
-    (1, 16, 4, 264, 129, 2), (1, 320, 128, 240, 48, 40), (8, 320, 64, 128, 48, 40),
-    (1, 320, 96, 312, 48, 40),
-]
+ROOT = Path(__file__).resolve().parents[2]
+# (B, C, H, W, max_disp, num_groups), beside the test suite's shapes: D > kXT = 128
+MANY_PLANES = [(1, 24, 3, 256, 200, 3), (1, 16, 4, 264, 129, 2)]
 DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]
-CONCAT_CHANNELS = 12
 
 
-def offset_one(t):
-    """t's values in a tensor one element into its storage (so that no row is aligned)."""
-    flat = torch.empty(t.numel() + 1, dtype=t.dtype, device=t.device)
-    view = flat[1:].view(t.shape)
-    view.copy_(t)
-    return view
-
-
-def cases(small):
-    for shape in SHAPES:
+def cases(small, test_shapes, gpu_shapes):
+    for shape in test_shapes + MANY_PLANES + ([] if small else gpu_shapes):
+        big = shape in gpu_shapes
         for dtype in DTYPES:
-            big = shape[1] * shape[2] * shape[3] > 10**6
-            if big and small:
-                continue
             if big and dtype == torch.float64:
                 continue
             for offset in (False, True) if not big else (False,):
@@ -61,18 +47,26 @@ def digest(t):
 
 
 def save(path, device, small):
-    import gwc_ops
+    # The suite's shapes and storage-offset helper and the benchmark's shapes and concat
+    # channels, from where they are defined.  bench_ops imports gwc_ops, the build on
+    # PYTHONPATH.
+    sys.path[:0] = [str(ROOT / "bench"), str(ROOT / "tests")]
+    import bench_ops
+    from conftest import at_storage_offset_one
+    from test_ops import SHAPES
 
+    gwc_ops = bench_ops.gwc_ops
     results = {}
-    for shape, dtype, offset in cases(small):
+    for shape, dtype, offset in cases(small, SHAPES, list(bench_ops.GPU_SHAPES.values())):
         b, c, h, w, d, g = shape
         key = f"B{b}C{c}H{h}W{w}D{d}G{g} {str(dtype)[6:]}{' offset' if offset else ''}"
         gen = torch.Generator(device=device).manual_seed(zlib.crc32(key.encode()))
         make = lambda *s: torch.randn(*s, generator=gen, device=device).to(dtype)  # noqa: E731
         left, right = make(b, c, h, w), make(b, c, h, w)
-        cl, cr = make(b, CONCAT_CHANNELS, h, w), make(b, CONCAT_CHANNELS, h, w)
+        cc = bench_ops.CONCAT_CHANNELS
+        cl, cr = make(b, cc, h, w), make(b, cc, h, w)
         if offset:
-            left, right, cl, cr = map(offset_one, (left, right, cl, cr))
+            left, right, cl, cr = map(at_storage_offset_one, (left, right, cl, cr))
         ins = [t.detach().requires_grad_() for t in (left, right)]
         out = gwc_ops.gwc_volume(*ins, d, g)
         go = make(*out.shape)

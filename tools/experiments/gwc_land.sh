@@ -37,8 +37,7 @@ if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
 fi
 echo "=== test $(date +%T)"; [ "${SKIP_TESTS:-0}" = 1 ] || {
 op_tests "$ROOT" $(cap 95 150) pytest_cuda.log cuda
-PYTHONPATH=$ROOT timeout $(cap 100 90) python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \
-  -p no:cacheprovider 2>&1 | tee "$OUT/pytest_model_cuda.log" | tail -2; }
+model_tests "$ROOT" $(cap 100 90) pytest_model_cuda.log; }
 echo "=== bench $(date +%T)"
 bench_fused "$ROOT" head_paid $(cap 100 50) paid gwc_volume,cost_volume
 [ -d /tmp/base ] && bench_fused /tmp/base base_paid $(cap 50 50) paid gwc_volume,cost_volume
@@ -61,8 +60,8 @@ for dtype in (torch.float32, torch.bfloat16):
 torch.cuda.synchronize()
 PY
 for t in head:$ROOT base:/tmp/base extra:/tmp/extra; do
-  ls "${t#*:}"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
   IFS=: read -r name dir <<< "$t"
+  ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
   [ -n "$NCU_BIN" ] && [ "$(left 15)" -gt 25 ] || break
   (cd "$dir" && PYTHONPATH=$dir timeout $(cap 15 60) "$NCU_BIN" --clock-control none --kernel-name regex:gwc_ \
      --metrics "$M" --csv --page raw python /tmp/ncu_gwc.py > /tmp/ncu_$name.csv 2> /tmp/ncu_$name.err) \
