@@ -7,6 +7,7 @@
 #   cap RESERVE MAX                the less of `left RESERVE` and MAX: a step's timeout
 #   build DIR JOBS NAME [FLAGS]    the extension built in place in DIR, nvcc given FLAGS;
 #                                  log /tmp/build_NAME.log; fails with its first errors
+#   built DIR                      true where the extension is built in DIR
 #   unpack TAR DIR                 TAR (a `git archive --prefix=DIR/` of another commit), if it
 #                                  lies in the root, unpacked to /tmp/DIR
 #   unpack_baseline                unpack baseline.tar base: the earlier commit to compare with
@@ -45,6 +46,7 @@ build() {
      > "/tmp/build_$3.log" 2>&1) && echo "built $3" \
     || { echo "BUILD FAILED $3"; grep -E "error" "/tmp/build_$3.log" | head -20; return 1; }
 }
+built() { ls "$1"/gwc_ops/_C*.so > /dev/null 2>&1; }
 unpack() { [ -f "$ROOT/$1" ] && rm -rf "/tmp/$2" && tar -xf "$ROOT/$1" -C /tmp; }
 unpack_baseline() { unpack baseline.tar base; }
 fused_rows() {

@@ -22,7 +22,7 @@ PYTHONPATH=$ROOT timeout 200 python -m pytest -q tests/test_model.py -k cuda -p 
 echo "=== bench $(date +%T)"
 for v in main variant base; do
   dir=$ROOT; [ $v = variant ] && dir=/tmp/variant; [ $v = base ] && dir=/tmp/base
-  ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || { echo "no build for $v"; continue; }
+  built "$dir" || { echo "no build for $v"; continue; }
   ops=gwc_volume,concat_volume,soft_argmin,cost_volume; [ $v = variant ] && ops=gwc_volume,cost_volume
   ref=--no-reference; [ $v = main ] && [ "${REF:-0}" = 1 ] && ref=
   (cd "$dir" && PYTHONPATH=$dir timeout 200 python "$ROOT/bench/bench_ops.py" --device cuda --no-compile $ref \
@@ -34,7 +34,7 @@ if [ "${PROFILE:-0}" = 1 ]; then
   echo "=== profile $(date +%T)"
   for v in main base; do
     dir=$ROOT; [ $v = base ] && dir=/tmp/base
-    ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
+    built "$dir" || continue
     echo "--- $v" >> "$OUT/profile.txt"
     (cd "$dir" && PYTHONPATH=$dir timeout 90 python "$ROOT/tools/profile_steps.py" >> "$OUT/profile.txt" 2>&1)
   done

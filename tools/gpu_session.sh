@@ -29,7 +29,7 @@ PYTHONPATH=$ROOT timeout $(left $(( 150 + XR ))) python bench/bench_ops.py --dev
   --ops $OPS $SHAPES --out "$OUT/main" > "$OUT/bench_main.log" 2>&1
 fused_rows "$OUT/bench_main.log"
 wait  # the baseline's and the extra tree's builds
-if ls /tmp/base/gwc_ops/_C*.so > /dev/null 2>&1; then
+if built /tmp/base; then
   echo "=== baseline $(date +%T)"
   (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(left $(( 110 + XR ))) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
      --no-reference --reps 30 --ops $OPS $SHAPES --out /tmp/res_base > "$OUT/bench_base.log" 2>&1)
@@ -39,7 +39,7 @@ if [ "${COMPILE_ROWS:-1}" = 1 ]; then
   echo "=== reference and compile $(date +%T)"
   compile_words $(( 30 + XR )) dirty ${COMPILE_RUNS:-sceneflow:float32:gwc_volume,concat_volume,soft_argmin}
 fi
-if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
+if built /tmp/extra; then
   echo "=== extra $(date +%T)"
   if [ -n "${EXTRA_RUN:-}" ]; then
     t=$(left 30)

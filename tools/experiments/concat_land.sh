@@ -12,7 +12,7 @@ echo "=== build $(date +%T)"
 build "$ROOT" 10 head &
 unpack_baseline && build /tmp/base 6 base &
 wait
-ls "$ROOT"/gwc_ops/_C*.so > /dev/null 2>&1 || exit 1
+built "$ROOT" || exit 1
 echo "=== test $(date +%T)"; [ "${SKIP_TESTS:-0}" = 1 ] || {
 op_tests "$ROOT" $(cap 240 150) pytest_cuda.log cuda
 model_tests "$ROOT" $(cap 240 90) pytest_model_cuda.log; }

@@ -25,13 +25,13 @@ build "$ROOT" 8 head &
 unpack_baseline && build /tmp/base 4 base &
 [ -d /tmp/extra ] && build /tmp/extra 4 extra &
 wait
-ls "$ROOT"/gwc_ops/_C*.so > /dev/null 2>&1 || exit 1
+built "$ROOT" || exit 1
 echo "=== bitwise $(date +%T)"
 AB=$ROOT/tools/experiments/gwc_ab.py
 (PYTHONPATH=$ROOT timeout $(cap 190 60) python "$AB" --save /tmp/ab_head.pt) 2>&1 | tail -3
 [ -d /tmp/base ] && (cd /tmp/base && PYTHONPATH=/tmp/base timeout $(cap 165 60) python "$AB" --save /tmp/ab_base.pt) 2>&1 | tail -3
 python "$AB" --compare /tmp/ab_base.pt /tmp/ab_head.pt 2>&1 | tee "$OUT/bitwise.log" | tail -15
-if ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1; then
+if built /tmp/extra; then
   (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(cap 150 60) python "$AB" --save /tmp/ab_extra.pt) 2>&1 | tail -3
   { echo "--- extra"; python "$AB" --compare /tmp/ab_base.pt /tmp/ab_extra.pt; } 2>&1 | tee -a "$OUT/bitwise.log" | tail -15
 fi
@@ -41,7 +41,7 @@ model_tests "$ROOT" $(cap 100 90) pytest_model_cuda.log; }
 echo "=== bench $(date +%T)"
 bench_fused "$ROOT" head_paid $(cap 100 50) paid gwc_volume,cost_volume
 [ -d /tmp/base ] && bench_fused /tmp/base base_paid $(cap 50 50) paid gwc_volume,cost_volume
-ls /tmp/extra/gwc_ops/_C*.so > /dev/null 2>&1 && bench_fused /tmp/extra extra_paid $(cap 5 50) paid gwc_volume,cost_volume
+built /tmp/extra && bench_fused /tmp/extra extra_paid $(cap 5 50) paid gwc_volume,cost_volume
 echo "=== bench all $(date +%T)"
 bench_fused "$ROOT" head_all $(cap 5 110) paid
 tar -cf "$OUT/results.tar" -C /tmp/res $(cd /tmp/res && ls -d head_* base_* extra_* 2>/dev/null)
@@ -61,7 +61,7 @@ torch.cuda.synchronize()
 PY
 for t in head:$ROOT base:/tmp/base extra:/tmp/extra; do
   IFS=: read -r name dir <<< "$t"
-  ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
+  built "$dir" || continue
   [ -n "$NCU_BIN" ] && [ "$(left 15)" -gt 25 ] || break
   (cd "$dir" && PYTHONPATH=$dir timeout $(cap 15 60) "$NCU_BIN" --clock-control none --kernel-name regex:gwc_ \
      --metrics "$M" --csv --page raw python /tmp/ncu_gwc.py > /tmp/ncu_$name.csv 2> /tmp/ncu_$name.err) \
