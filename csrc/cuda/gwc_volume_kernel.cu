@@ -102,14 +102,14 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
   struct Tile {
     int64_t b, g, p0, d0;
   };
-  auto tile_of = [&](uint32_t s) {
-    const uint32_t t = blockIdx.x + div_chunks.div(s) * gridDim.x;
+  auto tile_at = [&](uint32_t t) {
     const uint32_t pt = div_dtiles.div(t);
     const uint32_t bg = div_ptiles.div(pt);
     const uint32_t b = div_G.div(bg);
     return Tile{b, bg - b * div_G.divisor, int64_t(pt - bg * div_ptiles.divisor) * kXT,
                 int64_t(t - pt * div_dtiles.divisor) * kDB};
   };
+  auto tile_of = [&](uint32_t s) { return tile_at(blockIdx.x + div_chunks.div(s) * gridDim.x); };
 
   // Starts the copies of stage s into its ring slot (flat pixel indices of the planes):
   //   ls[c][i] = left[c0 + c][p0 + i],  rs[c][i] = right[c0 + c][p0 - d0 - kDB + i].
@@ -149,12 +149,6 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     }
   };
 
-  acc sum[kDPT][kVec];
-#pragma unroll
-  for (int i = 0; i < kDPT; ++i)
-#pragma unroll
-    for (int j = 0; j < kVec; ++j) sum[i][j] = acc(0);
-
   // Thread window in rs: right[p + j - d] for d = d0 + td*kDPT + i is rs[c][base + kDPT + j - i].
   const int base = kVec * tx + kDB - kDPT * (td + 1);
 #pragma unroll
@@ -162,69 +156,94 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     issue(p);
     cuda::cp_async_commit();
   }
-  for (uint32_t s = 0; s < stages; ++s) {
-    cuda::cp_async_wait<kStages - 2>();  // this thread's copies of stage s have landed
-    __syncthreads();  // everyone's have, and everyone is done with stage s - 1's slot
-    issue(s + kStages - 1);  // into stage s - 1's slot
-    cuda::cp_async_commit();  // (an empty group past the end keeps the wait count right)
+  // One tile, its channel chunks as consecutive stages, per trip.  (As one loop over the
+  // stages, with the sums written and reset after a tile's last chunk, the bf16 kernel's
+  // SASS moved all 32 sums between registers twice per stage.)
+  uint32_t s = 0;
+  for (uint32_t k = 0; k < my_tiles; ++k) {
+    acc sum[kDPT][kVec];
+#pragma unroll
+    for (int i = 0; i < kDPT; ++i)
+#pragma unroll
+      for (int j = 0; j < kVec; ++j) sum[i][j] = acc(0);
+    for (int64_t c0 = 0; c0 < cpg; c0 += kCC, ++s) {
+      cuda::cp_async_wait<kStages - 2>();  // this thread's copies of stage s have landed
+      __syncthreads();  // everyone's have, and everyone is done with stage s - 1's slot
+      issue(s + kStages - 1);  // into stage s - 1's slot
+      cuda::cp_async_commit();  // (an empty group past the end keeps the wait count right)
 
-    const staged_t* ls;
-    if constexpr (kConvertOnce) {
-      const scalar_t* slot = ring + (s % kStages) * kStageElems;
-      for (int k = 4 * tid; k < kStageElems; k += 4 * kThreadsF) {
-        float f[4];
-        cuda::load4(slot + k, f);
-        *reinterpret_cast<float4*>(converted + k) = make_float4(f[0], f[1], f[2], f[3]);
+      const staged_t* ls;
+      if constexpr (kConvertOnce) {
+        const scalar_t* slot = ring + (s % kStages) * kStageElems;
+        for (int e = 4 * tid; e < kStageElems; e += 4 * kThreadsF) {
+          float f[4];
+          cuda::load4(slot + e, f);
+          *reinterpret_cast<float4*>(converted + e) = make_float4(f[0], f[1], f[2], f[3]);
+        }
+        __syncthreads();  // the float stage is complete; the next stage's first barrier
+                          // keeps it until every thread is done with it
+        ls = converted;
+      } else {
+        ls = ring + (s % kStages) * kStageElems;
       }
-      __syncthreads();  // the float stage is complete; the next loop's first barrier
-                        // keeps it until every thread is done with it
-      ls = converted;
-    } else {
-      ls = ring + (s % kStages) * kStageElems;
-    }
-    const staged_t* rs = ls + kCC * kXT;
-    const int64_t c0 = int64_t(s - div_chunks.div(s) * chunks) * kCC;
-    const int cn = static_cast<int>(cpg - c0 < kCC ? cpg - c0 : kCC);
+      const staged_t* rs = ls + kCC * kXT;
+      const int cn = static_cast<int>(cpg - c0 < kCC ? cpg - c0 : kCC);
 #pragma unroll 2
-    for (int c = 0; c < cn; ++c) {
-      acc l[kVec], w[kWin];
-      cuda::load4(ls + c * kXT + kVec * tx, l);
+      for (int c = 0; c < cn; ++c) {
+        acc l[kVec], w[kWin];
+        cuda::load4(ls + c * kXT + kVec * tx, l);
 #pragma unroll
-      for (int q = 0; q < kWin / kVec; ++q) {
-        acc t[kVec];
-        cuda::load4(rs + c * kRW + base + kVec * q, t);
+        for (int q = 0; q < kWin / kVec; ++q) {
+          acc t[kVec];
+          cuda::load4(rs + c * kRW + base + kVec * q, t);
 #pragma unroll
-        for (int j = 0; j < kVec; ++j) w[kVec * q + j] = t[j];
+          for (int j = 0; j < kVec; ++j) w[kVec * q + j] = t[j];
+        }
+#pragma unroll
+        for (int i = 0; i < kDPT; ++i)
+#pragma unroll
+          for (int j = 0; j < kVec; ++j) sum[i][j] += l[j] * w[kDPT + j - i];
       }
-#pragma unroll
-      for (int i = 0; i < kDPT; ++i)
-#pragma unroll
-        for (int j = 0; j < kVec; ++j) sum[i][j] += l[j] * w[kDPT + j - i];
     }
-    if (c0 + kCC < cpg) continue;  // more channel chunks of this tile follow
 
-    // Last chunk of the tile: write its disparities and start the next tile from zero.
-    // 32-bit p, x and d (the host checks the sizes) and one output pointer stepped a plane
-    // per disparity: recomputing the 64-bit index of every store took ~78 instructions per
-    // disparity in the float kernel's SASS, more than its multiply-adds.
-    const Tile t = tile_of(s);
+    // Write the tile's disparities.  32-bit p, x and d (the host checks the sizes) and one
+    // output pointer stepped a plane per disparity: recomputing the 64-bit index of every
+    // store took ~78 instructions per disparity in the float kernel's SASS, more than its
+    // multiply-adds.
+    const Tile t = tile_at(blockIdx.x + k * gridDim.x);
     const int p = static_cast<int>(t.p0) + kVec * tx;
     const int d_first = static_cast<int>(t.d0) + kDPT * td;
-    if (p < plane && d_first < D) {
-      // The columns of the thread's pixels; they may run on into the next row (rows, for
-      // W < kVec).
-      const int W32 = static_cast<int>(div_W.divisor);
-      int x[kVec];
-      x[0] = p - static_cast<int>(div_W.div(p)) * W32;
+    // The columns of the thread's pixels; they may run on into the next row (rows, for
+    // W < kVec).
+    const int W32 = static_cast<int>(div_W.divisor);
+    int x[kVec];
+    x[0] = p - static_cast<int>(div_W.div(p)) * W32;
 #pragma unroll
-      for (int j = 1; j < kVec; ++j) x[j] = x[j - 1] + 1 == W32 ? 0 : x[j - 1] + 1;
-      scalar_t* o = out + ((t.b * out_channels + offset + t.g) * D + d_first) * plane + p;
-      // One aligned vector store per disparity where the four p are in the plane and every
-      // disparity's vector is aligned (then all are: they are whole planes apart).
-      const bool vec = p + kVec <= plane && (reinterpret_cast<uintptr_t>(o) |
-                                         static_cast<uintptr_t>(plane * sizeof(scalar_t))) %
-                                                sizeof(cuda::Vec4<scalar_t>) ==
-                                            0;
+    for (int j = 1; j < kVec; ++j) x[j] = x[j - 1] + 1 == W32 ? 0 : x[j - 1] + 1;
+    scalar_t* o = out + ((t.b * out_channels + offset + t.g) * D + d_first) * plane + p;
+    // One aligned vector store per disparity where the four p are in the plane and every
+    // disparity's vector is aligned (then all are: they are whole planes apart).
+    const bool vec = p + kVec <= plane && (reinterpret_cast<uintptr_t>(o) |
+                                       static_cast<uintptr_t>(plane * sizeof(scalar_t))) %
+                                              sizeof(cuda::Vec4<scalar_t>) ==
+                                          0;
+    // A warp whose threads all store kDPT whole vectors with no x < d element (x[0] + kVec
+    // - 1 < W: no wrap) takes the short path, without the per-element tests: in the bf16
+    // kernel's SASS the general one was about a third of a tile's instructions.  A warp is
+    // one td, so its disparities are common; most warps of a row's interior qualify.
+    const bool interior = vec && d_first + kDPT <= D && x[0] + kVec <= W32 &&
+                          x[0] >= d_first + kDPT - 1;
+    if (__all_sync(0xffffffffu, interior)) {
+#pragma unroll
+      for (int i = 0; i < kDPT; ++i) {
+        scalar_t v[kVec];
+#pragma unroll
+        for (int j = 0; j < kVec; ++j) v[j] = static_cast<scalar_t>(sum[i][j] * scale);
+        // Streaming stores: the volume is written once and is several times L2.
+        cuda::store4_aligned<scalar_t, true>(o, v);
+        o += plane;
+      }
+    } else if (p < plane && d_first < D) {
       const int n = static_cast<int>(D - d_first < kDPT ? D - d_first : kDPT);
 #pragma unroll
       for (int i = 0; i < kDPT; ++i) {
@@ -233,7 +252,6 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
 #pragma unroll
           for (int j = 0; j < kVec; ++j)
             v[j] = x[j] >= d_first + i ? static_cast<scalar_t>(sum[i][j] * scale) : scalar_t(0);
-          // Streaming stores: the volume is written once and is several times L2.
           if (vec)
             cuda::store4_aligned<scalar_t, true>(o, v);
           else
@@ -242,10 +260,6 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
         o += plane;
       }
     }
-#pragma unroll
-    for (int i = 0; i < kDPT; ++i)
-#pragma unroll
-      for (int j = 0; j < kVec; ++j) sum[i][j] = acc(0);
   }
   cuda::cp_async_wait<0>();  // no copy may outlive the block
 }
@@ -294,6 +308,11 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
 // prefetched into registers needed 111 of them and lost half its occupancy).  A chunk's
 // feature rows are copied with its first step.  go of group g is channel offset + g of grad,
 // which has grad_channels channels.
+// The rows of go shifted by d that grad_right reads are copied an element at a time, except
+// for 2-byte types on the vector path: there cp.async has no 2-byte copy, so those element
+// copies were plain loads and stores, and each step waited on global memory before its
+// arithmetic.  These types copy row dl + dd from x0 + dl in whole 16-byte vectors instead
+// (kShiftVec) and read it dd elements on (load4_at).
 constexpr int kTC = 4;
 constexpr int kCPT = kCC / kTC;
 constexpr int kThreadsB = kTX * kTC;
@@ -304,10 +323,40 @@ static_assert(kThreadsB == kXT, "the shifted go rows are copied one column per t
 #endif
 constexpr int kStagesB = GWC_BWD_STAGES;
 static_assert(kStagesB >= 2, "the backward ring needs two slots to overlap copies and compute");
-constexpr int kGoElems = 2 * kDPT * kXT;  // one ring slot: gs and gh below
+template <typename scalar_t, int kE>
+constexpr bool kShiftVec = sizeof(scalar_t) == 2 && kE > 1;
+// Row stride of gh: kShiftVec rows hold kXT + kE elements, so that a row's reads at offsets
+// dd + [0, kXT) with dd < kDPT = kE stay in it.
+template <typename scalar_t, int kE>
+constexpr int kGhStride = kShiftVec<scalar_t, kE> ? kXT + kE : kXT;
+// One ring slot: gs and gh below.
+template <typename scalar_t, int kE>
+constexpr int kGoElems = kDPT * (kXT + kGhStride<scalar_t, kE>);
 
 // Shared memory of the backward, in elements: the feature rows and the ring.
-int64_t backward_smem_elems(int64_t span) { return 2 * kCC * span + kStagesB * kGoElems; }
+template <typename scalar_t, int kE>
+int64_t backward_smem_elems(int64_t span) {
+  return 2 * kCC * span + kStagesB * kGoElems<scalar_t, kE>;
+}
+
+// The four elements p[off + j], j < 4, of a 2-byte type, converted to A.  p is 8-byte
+// aligned shared memory and off in [0, 8), a constant once the caller's loop is unrolled:
+// one or two aligned 8-byte loads, and for odd off a byte permute per word.
+template <typename T, typename A>
+__device__ __forceinline__ void load4_at(const T* p, int off, A (&out)[kVec]) {
+  static_assert(sizeof(T) == 2 && sizeof(cuda::Vec4<T>) == sizeof(uint2), "a 2-byte type");
+  const int s = off % 4;
+  const uint2* q = reinterpret_cast<const uint2*>(p) + off / 4;
+  const uint2 a = q[0], b = s == 0 ? make_uint2(0, 0) : q[1];
+  const uint32_t w[4] = {a.x, a.y, b.x, b.y};
+  uint32_t r[2];
+#pragma unroll
+  for (int k = 0; k < 2; ++k)
+    r[k] = s % 2 == 0 ? w[s / 2 + k] : __byte_perm(w[s / 2 + k], w[s / 2 + k + 1], 0x5432);
+  const cuda::Vec4<T> v = __builtin_bit_cast(cuda::Vec4<T>, make_uint2(r[0], r[1]));
+#pragma unroll
+  for (int j = 0; j < kVec; ++j) out[j] = static_cast<A>(v.v[j]);
+}
 
 // Blocks per SM the backward's register budget is set for: 8 (64 registers) fills an SM
 // with 128-thread blocks, as the shared memory allows.
@@ -330,7 +379,12 @@ __global__ void __launch_bounds__(kThreadsB, kBackwardBlocksPerSM<scalar_t>)
   //   rs[kCC][span]   right[c][x0 - dpad + i]   (dpad: planes rounded up to kDPT)
   //   lw[kCC][span]   left[c][x0 + i]
   //   kStagesB slots of gs[kDPT][kXT] = go[dl + dd][x0 + i] and
-  //                     gh[kDPT][kXT] = go[dl + dd][x0 + i + dl + dd] (row shifted left by d)
+  //                     gh[kDPT][kXT] = go[dl + dd][x0 + i + dl + dd] (row shifted left by d),
+  //                     for kShiftVec gh[kDPT][kXT + kE] = go[dl + dd][x0 + dl + i]
+  constexpr bool kVecGh = kShiftVec<scalar_t, kE>;
+  constexpr int kGoSlot = kGoElems<scalar_t, kE>, kGh = kGhStride<scalar_t, kE>;
+  static_assert(!kVecGh || kDPT == kE,
+                "kShiftVec rows start at multiples of kE and are read at offsets dd < kE");
   extern __shared__ __align__(32) unsigned char smem_raw[];
   scalar_t* rs = reinterpret_cast<scalar_t*>(smem_raw);
   scalar_t* lw = rs + kCC * span;
@@ -370,11 +424,12 @@ __global__ void __launch_bounds__(kThreadsB, kBackwardBlocksPerSM<scalar_t>)
     }
   };
   // The go tiles of step s (disparities s * kDPT + [0, kDPT)) into ring slot s % kStagesB.
-  // The shifted rows start at x0 + d, so they are copied an element at a time.
+  // The shifted rows start at x0 + d, so they are copied an element at a time (kShiftVec:
+  // from x0 + dl, a multiple of kE, in vectors).
   auto issue_go = [&](int s) {
     if (s >= dsteps) return;
     const int dl = s * kDPT;
-    scalar_t* gs = ring + (s % kStagesB) * kGoElems;
+    scalar_t* gs = ring + (s % kStagesB) * kGoSlot;
     scalar_t* gh = gs + kDPT * kXT;
     // 32-bit offsets into the group's go planes (the host checks D * H * W < 2^31).
     const uint32_t base = uint32_t(dl) * plane32;
@@ -388,15 +443,29 @@ __global__ void __launch_bounds__(kThreadsB, kBackwardBlocksPerSM<scalar_t>)
       cuda::cp_async<kBytes>(gs + dd * kXT + i, go_tile + (valid ? base + dd * plane32 + i : 0),
                              valid);
     }
-    // go[dl + dd][x0 + tid + dl + dd], walked down the diagonal
-    uint32_t off = base + tid + dl;
-    int xi = tid + dl;
+    if constexpr (kVecGh) {
+      // W, x0 and dl are multiples of kE, so a vector is all in the row or all past it.
+      constexpr int kPerRow = kGh / kE, kCopies = kDPT * kPerRow;
 #pragma unroll
-    for (int dd = 0; dd < kDPT; ++dd) {
-      const bool valid = dd < planes - dl && xi < xlim;
-      cuda::cp_async<sizeof(scalar_t)>(gh + dd * kXT + tid, go_tile + (valid ? off : 0), valid);
-      off += plane32 + 1;
-      ++xi;
+      for (int q = 0; q < cuda::ceil_div(kCopies, kThreadsB); ++q) {
+        const int k = tid + q * kThreadsB;
+        if (kCopies % kThreadsB != 0 && k >= kCopies) break;
+        const int dd = k / kPerRow, i = k % kPerRow * kE;
+        const bool valid = dl + dd < planes && dl + i < xlim;
+        cuda::cp_async<kBytes>(gh + dd * kGh + i,
+                               go_tile + (valid ? base + dd * plane32 + dl + i : 0), valid);
+      }
+    } else {
+      // go[dl + dd][x0 + tid + dl + dd], walked down the diagonal
+      uint32_t off = base + tid + dl;
+      int xi = tid + dl;
+#pragma unroll
+      for (int dd = 0; dd < kDPT; ++dd) {
+        const bool valid = dd < planes - dl && xi < xlim;
+        cuda::cp_async<sizeof(scalar_t)>(gh + dd * kXT + tid, go_tile + (valid ? off : 0), valid);
+        off += plane32 + 1;
+        ++xi;
+      }
     }
   };
 
@@ -423,7 +492,7 @@ __global__ void __launch_bounds__(kThreadsB, kBackwardBlocksPerSM<scalar_t>)
       cuda::cp_async_commit();  // (an empty group past the end keeps the wait count right)
 
       const int dl = s * kDPT;
-      const scalar_t* gs = ring + (s % kStagesB) * kGoElems;
+      const scalar_t* gs = ring + (s % kStagesB) * kGoSlot;
       const scalar_t* gh = gs + kDPT * kXT;
       // The feature windows of the thread's kCPT channels, then one disparity's go at a time.
       acc w[kCPT][kWin];
@@ -469,7 +538,10 @@ __global__ void __launch_bounds__(kThreadsB, kBackwardBlocksPerSM<scalar_t>)
 #pragma unroll
       for (int i = 0; i < kDPT; ++i) {
         acc v[kVec];
-        cuda::load4(gh + i * kXT + kVec * tx, v);
+        if constexpr (kVecGh)
+          load4_at(gh + i * kGh + kVec * tx, i, v);
+        else
+          cuda::load4(gh + i * kXT + kVec * tx, v);
 #pragma unroll
         for (int p = 0; p < kCPT; ++p)
 #pragma unroll
@@ -505,7 +577,7 @@ void launch_backward(const at::Tensor& grad, int64_t channel_offset, const at::T
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   const int64_t planes = std::min(max_disp, W);  // planes d >= W hold no valid pixel
   const int64_t span = kXT + cuda::ceil_div(planes, kDPT) * kDPT;
-  const size_t smem = backward_smem_elems(span) * sizeof(scalar_t);
+  const size_t smem = backward_smem_elems<scalar_t, kE>(span) * sizeof(scalar_t);
   int max_smem = 0;
   C10_CUDA_CHECK(cudaDeviceGetAttribute(&max_smem, cudaDevAttrMaxSharedMemoryPerBlockOptin,
                                         l.device().index()));

@@ -8,12 +8,11 @@ with the kernel's copy loops and bounds (a copy of kE elements is either wholly 
 plane or zero-filled, which is asserted), forms each thread's sums from the staged windows
 with the kernel's indices, and writes the outputs with the kernel's epilogue: the columns
 of the thread's pixels stepped with wrap-around, x < d set to 0, the bounds of the last
-run of the plane.  Inputs are integer-valued, so the result is compared exactly with the
+run of the plane, and the short path of warps whose threads are all interior.  Inputs are integer-valued, so the result is compared exactly with the
 formula, and every output element must be written once.  The kernel itself is tested on a
 GPU by tests/test_ops.py.
 Run: python gwc_fwd_emulation.py
 """
-import itertools
 
 import numpy as np
 
@@ -76,23 +75,42 @@ def forward(left, right, D, G, out_channels=None, offset=0):
                 lv = ls[VEC * tx + j_]
                 wv = rs[base + DPT + j_ - i_]
                 total += lv * wv
-        # The epilogue.
-        for td_, tx_ in itertools.product(range(TD), range(TX)):
-            p, d_first = p0 + VEC * tx_, d0 + DPT * td_
-            if not (p < plane and d_first < D):
+        # The epilogue.  A warp is one td; it takes the short path (every store a whole
+        # vector, no per-element test) when all its threads are interior.
+        for td_ in range(TD):
+            threads = []
+            for tx_ in range(TX):
+                p, d_first = p0 + VEC * tx_, d0 + DPT * td_
+                x = [p % W]
+                for _ in range(1, VEC):
+                    x.append(0 if x[-1] + 1 == W else x[-1] + 1)
+                o = ((b * out_channels + offset + g) * D + d_first) * plane + p
+                vec = p + VEC <= plane and o % VEC == 0 and plane % VEC == 0
+                interior = (vec and d_first + DPT <= D and x[0] + VEC <= W
+                            and x[0] >= d_first + DPT - 1)
+                threads.append((tx_, p, d_first, x, o, interior))
+            if all(t_[5] for t_ in threads):
+                short_paths[0] += 1
+                for tx_, p, d_first, x, o, _ in threads:
+                    for i in range(DPT):
+                        for j in range(VEC):
+                            out[o + i * plane + j] = total[td_, tx_, i, j] / cpg
+                            writes[o + i * plane + j] += 1
                 continue
-            x = [p % W]
-            for _ in range(1, VEC):
-                x.append(0 if x[-1] + 1 == W else x[-1] + 1)
-            o = ((b * out_channels + offset + g) * D + d_first) * plane + p
-            for i in range(min(D - d_first, DPT)):
-                for j in range(VEC):
-                    if p + j < plane:
-                        assert x[j] == (p + j) % W, "a pixel's column"
-                        v = total[td_, tx_, i, j] / cpg if x[j] >= d_first + i else 0.0
-                        out[o + i * plane + j] = v
-                        writes[o + i * plane + j] += 1
+            for tx_, p, d_first, x, o, _ in threads:
+                if not (p < plane and d_first < D):
+                    continue
+                for i in range(min(D - d_first, DPT)):
+                    for j in range(VEC):
+                        if p + j < plane:
+                            assert x[j] == (p + j) % W, "a pixel's column"
+                            v = total[td_, tx_, i, j] / cpg if x[j] >= d_first + i else 0.0
+                            out[o + i * plane + j] = v
+                            writes[o + i * plane + j] += 1
     return out.reshape(B, out_channels, D, H, W), writes.reshape(B, out_channels, D, H, W)
+
+
+short_paths = [0]  # warps that took the epilogue's short path, over all shapes
 
 
 def reference(left, right, D, G):
@@ -125,6 +143,8 @@ def main():
         assert (writes2[:, 2:2 + G] == 1).all() and (writes2[:, :2] == 0).all()
         np.testing.assert_array_equal(out2[:, 2:2 + G], out, err_msg=str(shape))
         print(f"ok {shape}")
+    assert short_paths[0] > 0, "no warp took the short path"
+    print(f"{short_paths[0]} warps took the short path")
 
 
 if __name__ == "__main__":

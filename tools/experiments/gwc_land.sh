@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
-# A call of about 400 s (issue 3), written in the forty-first session for the gwc_volume
-# kernels of tools/experiments/gwc_bf16_kernels.patch (applied to this tree first; its
-# header says how), never run: no GPU could be had.  This tree and the baseline
-# (baseline.tar in the root: a `git archive --prefix=base/` of the commit before) built
-# side by side; their outputs and gradients compared bit for bit (tools/experiments/
-# gwc_ab.py: the changes keep every summation order); this tree's CUDA tests (ops, cost
-# volume, fused head, then model and checkpoint); the gwc_volume and cost_volume fused rows
-# of both trees, in turn, under --l2 paid; every op's rows of this tree; and, with the time
-# left, Nsight Compute of the gwc kernels of both trees at Scene Flow's shape (fp32 and
-# bf16).  EXTRA_PATCH=FILE adds a third tree, this one with FILE applied (/tmp/extra),
-# built, compared, timed and profiled beside the other two.
+# A call of about 400 s (issue 3) for a change to the gwc_volume kernels, made to this
+# tree.  This tree and the baseline (baseline.tar in the root: a `git archive
+# --prefix=base/` of the commit before) built side by side; their outputs and gradients
+# compared bit for bit (tools/experiments/gwc_ab.py: the changes keep every summation
+# order); this tree's CUDA tests (ops, cost volume, fused head, then model and
+# checkpoint); the gwc_volume and cost_volume fused rows of both trees, in turn, under
+# --l2 paid; every op's rows of this tree; and, with the time left, Nsight Compute of the
+# gwc kernels of both trees at Scene Flow's shape (fp32 and bf16; the raw CSVs go into
+# results.tar).  EXTRA_PATCH=FILE adds a third tree, this one with FILE applied
+# (/tmp/extra), built, compared, timed and profiled beside the other two.  It landed the
+# bf16 kernels of the forty-third session (bench/results/nvidia-h200_2026-12-22_s43/).
 #   BUDGET_S=540 bash tools/experiments/gwc_land.sh      (on the device; SKIP_TESTS=1: no tests)
 ROOT=$PWD BUDGET_S=${BUDGET_S:-540}; source tools/gpu_common.sh
 # Each step's timeout leaves the least time the later steps need (a short BUDGET_S drops
@@ -50,6 +50,7 @@ source "$ROOT/tools/experiments/ncu_lib.sh"
 M=gpu__time_duration.sum,smsp__inst_executed.sum,smsp__issue_active.avg.pct_of_peak_sustained_active
 M+=,sm__warps_active.avg.pct_of_peak_sustained_active,launch__registers_per_thread
 M+=,$(ncu_stalls long_scoreboard barrier short_scoreboard not_selected wait)
+M+=,dram__throughput.avg.pct_of_peak_sustained_elapsed,l1tex__throughput.avg.pct_of_peak_sustained_active
 cat > /tmp/ncu_gwc.py <<'PY'
 import torch
 import gwc_ops
@@ -67,4 +68,5 @@ for t in head:$ROOT base:/tmp/base extra:/tmp/extra; do
      --metrics "$M" --csv --page raw python /tmp/ncu_gwc.py > /tmp/ncu_$name.csv 2> /tmp/ncu_$name.err) \
     && ncu_print "$name" /tmp/ncu_$name.csv "$M" | tee -a "$OUT/ncu.log" || tail -3 /tmp/ncu_$name.err
 done
+(cd /tmp && tar -rf "$OUT/results.tar" $(ls ncu_*.csv 2>/dev/null))
 echo "=== done $(date +%T)"

@@ -17,7 +17,8 @@ ncu_print() {
 import csv, sys
 label, path, wanted = sys.argv[1:]
 wanted = set(wanted.split(",")) - {""}
-rows = list(csv.reader(open(path)))
+# ncu writes its ==PROF== progress lines to stdout ahead of the CSV header.
+rows = [r for r in csv.reader(open(path)) if r and not r[0].startswith("==")]
 if len(rows) < 3:
     print(f"NCU {label}: no rows"); sys.exit()
 head = rows[0]
