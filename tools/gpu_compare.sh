@@ -47,7 +47,7 @@ if [ "${MODEL:-0}" = 1 ]; then
 fi
 if [ "${NCU:-0}" = 1 ]; then
   echo "=== ncu $(date +%T)"
-  NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+  source "$ROOT/tools/experiments/ncu_lib.sh"
   PYTHONPATH=$ROOT timeout 200 "$NCU_BIN" --clock-control none -k regex:"gwc_|concat_|soft_argmin_" \
     --section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats \
     --section MemoryWorkloadAnalysis python tools/ncu_ops.py > "$OUT/ncu.txt" 2>&1

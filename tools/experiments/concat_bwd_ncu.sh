@@ -36,9 +36,7 @@ for dir in "${@:-$PWD}"; do
   for run in ${RUNS:-bwd:bfloat16:12 bwd:bfloat16:24 bwd:float32:12 fwd:bfloat16:12}; do
     IFS=: read -r which dtype c <<< "$run"
     kernel=concat_backward; [ "$which" = fwd ] && kernel=concat_forward
-    (cd "$dir" && PYTHONPATH=$dir timeout 60 "$NCU_BIN" --clock-control none -k regex:$kernel \
-       --csv --page raw --metrics "$M" python /tmp/catb_ncu.py "$which" "$dtype" "$c" 2>&1) |
-      grep -E '^"' > /tmp/catb_ncu.csv
-    ncu_print "$(basename "$dir") $which $dtype C$c" /tmp/catb_ncu.csv "$M"
+    ncu_run "$dir" 60 $kernel "$M" /tmp/catb_ncu.csv /tmp/catb_ncu.py "$which" "$dtype" "$c" \
+      && ncu_print "$(basename "$dir") $which $dtype C$c" /tmp/catb_ncu.csv "$M" || tail -3 /tmp/catb_ncu.csv.err
   done
 done

@@ -43,8 +43,6 @@ for t in "${trees[@]}"; do
   IFS=: read -r name dir var <<< "$t"
   left=$(( T - (SECONDS - S) - 3 )); [ $left -lt 10 ] && break
   ls "$dir"/gwc_ops/_C*.so > /dev/null 2>&1 || continue
-  (cd "$dir" && GWC_FWD_VARIANT=$var PYTHONPATH=$dir timeout $left "$NCU_BIN" --clock-control none \
-     -k regex:gwc_forward --csv --page raw --metrics $M python /tmp/fwd_ncu.py 2>&1) |
-    grep -E '^"' > /tmp/ncu_$name.csv
-  ncu_print "$name" /tmp/ncu_$name.csv
+  GWC_FWD_VARIANT=$var ncu_run "$dir" $left gwc_forward "$M" /tmp/ncu_$name.csv /tmp/fwd_ncu.py \
+    && ncu_print "$name" /tmp/ncu_$name.csv || tail -3 /tmp/ncu_$name.csv.err
 done

@@ -64,9 +64,8 @@ for t in head:$ROOT base:/tmp/base extra:/tmp/extra; do
   IFS=: read -r name dir <<< "$t"
   built "$dir" || continue
   [ -n "$NCU_BIN" ] && [ "$(left 15)" -gt 25 ] || break
-  (cd "$dir" && PYTHONPATH=$dir timeout $(cap 15 60) "$NCU_BIN" --clock-control none --kernel-name regex:gwc_ \
-     --metrics "$M" --csv --page raw python /tmp/ncu_gwc.py > /tmp/ncu_$name.csv 2> /tmp/ncu_$name.err) \
-    && ncu_print "$name" /tmp/ncu_$name.csv "$M" | tee -a "$OUT/ncu.log" || tail -3 /tmp/ncu_$name.err
+  ncu_run "$dir" $(cap 15 60) gwc_ "$M" /tmp/ncu_$name.csv /tmp/ncu_gwc.py \
+    && ncu_print "$name" /tmp/ncu_$name.csv "$M" | tee -a "$OUT/ncu.log" || tail -3 /tmp/ncu_$name.csv.err
 done
 (cd /tmp && tar -rf "$OUT/results.tar" $(ls ncu_*.csv 2>/dev/null))
 echo "=== done $(date +%T)"
