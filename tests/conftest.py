@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 
@@ -13,6 +15,19 @@ DEVICES = [
 ]
 
 FLOAT_DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]
+
+# The tests of tensors past 2^31 elements take several GB: on CUDA they run wherever the
+# GPU has the memory; on the CPU (minutes, and more memory than CI may have) only when
+# GWC_TEST_LARGE=1 asks for them.
+LARGE_DEVICES = [
+    pytest.param(
+        "cpu",
+        marks=pytest.mark.skipif(
+            os.environ.get("GWC_TEST_LARGE") != "1", reason="set GWC_TEST_LARGE=1 to run it on the CPU"
+        ),
+    ),
+    pytest.param("cuda", marks=pytest.mark.skipif(not CUDA, reason="CUDA is not available")),
+]
 
 
 def pytest_configure(config):
@@ -152,3 +167,43 @@ def capture_and_replay(step, leaves):
     graph.replay()
     torch.cuda.synchronize()
     return captured, step()
+
+
+def require_memory(device, nbytes):
+    """Skips the test unless nbytes are free on device."""
+    if device == "cuda":
+        torch.cuda.empty_cache()
+        free = torch.cuda.mem_get_info()[0]
+    else:
+        free = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    if free < nbytes:
+        pytest.skip(f"needs {nbytes / 2**30:.1f} GiB free on {device}, {free / 2**30:.1f} GiB are")
+
+
+def rows_to_check(h, w, index):
+    """Row slices of a tensor [..., H, W]: its first two rows, its last two, and the three
+    around the row that holds the element at flat index `index` (such as 2^31, where a
+    32-bit offset would wrap)."""
+    y = (index // w) % h
+    return [slice(0, min(2, h)), slice(max(0, y - 1), min(h, y + 2)), slice(max(0, h - 2), h)]
+
+
+def assert_rows_match_op_on_rows(fn, inputs, index=2**31):
+    """fn(*inputs) and its inputs' gradients, for a random output gradient, checked row by
+    row against fn run on those rows of the inputs alone (the rows of rows_to_check).
+
+    inputs: leaf tensors [B, *, H, W] that require grad; fn gives [..., H, W] whose row y
+    depends only on row y of each input (the cost-volume ops and soft_argmin).
+    """
+    out = fn(*inputs)
+    h, w = out.shape[-2:]
+    grad = torch.randn_like(out)
+    out.backward(grad)
+    out = out.detach()
+    for rows in rows_to_check(h, w, index):
+        part = [x.detach()[:, :, rows].contiguous().requires_grad_() for x in inputs]
+        o = fn(*part)
+        o.backward(grad[..., rows, :].contiguous())
+        torch.testing.assert_close(out[..., rows, :], o.detach(), msg=lambda m: f"rows {rows}: {m}")
+        for x, p in zip(inputs, part):
+            torch.testing.assert_close(x.grad[:, :, rows], p.grad, msg=lambda m: f"grad, rows {rows}: {m}")

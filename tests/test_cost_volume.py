@@ -10,11 +10,14 @@ from conftest import (
     CUDA,
     DEVICES,
     FLOAT_DTYPES,
+    LARGE_DEVICES,
     assert_close_as_precise_as_reference,
     assert_compiled_matches_eager,
     assert_independent_of_thread_count,
+    assert_rows_match_op_on_rows,
     grads,
     make_features,
+    require_memory,
     to_reference_dtype,
 )
 from torch.testing._internal.optests import opcheck
@@ -214,3 +217,17 @@ def test_cuda_poisoned_output_fully_written():
     out = gwc_ops.cost_volume(*inputs, 60, 40)
     assert torch.isfinite(out).all()
     torch.testing.assert_close(out.cpu(), reference.cost_volume(*[t.cpu() for t in inputs], 60, 40))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("device", LARGE_DEVICES)
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32], ids=str)
+def test_past_2_31_elements(device, dtype):
+    # No offset may wrap at 32 bits: GwcNet-gc's channels (G = 40, Cc = 12), output 2.26e9
+    # elements.  Rows of the output and gradients against the op on those rows alone.
+    b, c, cc, h, w, d, g = 1, 80, 12, 768, 960, 48, 40
+    require_memory(device, 2 * b * (g + 2 * cc) * d * h * w * dtype.itemsize + 2**31)
+    inputs = [
+        torch.randn(b, k, h, w, dtype=dtype, device=device, requires_grad=True) for k in (c, c, cc, cc)
+    ]
+    assert_rows_match_op_on_rows(lambda *x: gwc_ops.cost_volume(*x, d, g), inputs)

@@ -10,16 +10,19 @@ from conftest import (
     CUDA,
     DEVICES,
     FLOAT_DTYPES,
+    LARGE_DEVICES,
     LAYOUT_IDS,
     LAYOUTS,
     assert_close_as_precise_as_reference,
     assert_compiled_matches_eager,
     assert_independent_of_thread_count,
+    assert_rows_match_op_on_rows,
     at_storage_offset_one,
     capture_and_replay,
     grads,
     make_cost,
     make_features,
+    require_memory,
     to_reference_dtype,
 )
 from torch.testing._internal.optests import opcheck
@@ -420,6 +423,41 @@ def test_cuda_poisoned_output_fully_written():
     out = gwc_ops.gwc_volume(left, right, 60, 8)
     assert torch.isfinite(out).all()
     torch.testing.assert_close(out.cpu(), reference.gwc_volume(left.cpu(), right.cpu(), 60, 8))
+
+
+# ---------------------------------------------------------------------------------------
+# Tensors past 2^31 elements: no offset may wrap at 32 bits.  Each shape's largest tensor
+# (and its gradient) has just over 2^31 elements; rows_to_check picks the rows to compare.
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("device", LARGE_DEVICES)
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32], ids=str)
+def test_gwc_volume_past_2_31_elements(device, dtype):
+    b, c, h, w, d, g = 1, 80, 1024, 1152, 48, 40  # output: 2.26e9 elements
+    require_memory(device, 2 * b * g * d * h * w * dtype.itemsize + 2**31)
+    left, right = (torch.randn(b, c, h, w, dtype=dtype, device=device, requires_grad=True) for _ in range(2))
+    assert_rows_match_op_on_rows(lambda x, y: gwc_ops.gwc_volume(x, y, d, g), [left, right])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("device", LARGE_DEVICES)
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32], ids=str)
+def test_concat_volume_past_2_31_elements(device, dtype):
+    b, c, h, w, d = 1, 20, 1024, 1152, 48  # output: 2.26e9 elements
+    require_memory(device, 2 * b * 2 * c * d * h * w * dtype.itemsize + 2**31)
+    left, right = (torch.randn(b, c, h, w, dtype=dtype, device=device, requires_grad=True) for _ in range(2))
+    assert_rows_match_op_on_rows(lambda x, y: gwc_ops.concat_volume(x, y, d), [left, right])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("device", LARGE_DEVICES)
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32], ids=str)
+def test_soft_argmin_past_2_31_elements(device, dtype):
+    shape = (8, 192, 1024, 1408)  # the cost: 2.21e9 elements
+    require_memory(device, 2 * shape[0] * shape[1] * shape[2] * shape[3] * dtype.itemsize + 2**31)
+    cost = (4 * torch.randn(shape, dtype=dtype, device=device)).requires_grad_()
+    assert_rows_match_op_on_rows(gwc_ops.soft_argmin, [cost])
 
 
 def test_build_info():
