@@ -1,6 +1,7 @@
 """gwc_ops.cost_volume (GwcNet-gc's combined volume in one pass) against torch.cat of the
 reference volumes and of the separate ops: forward, backward, dtypes, layouts, awkward
-shapes, bad input, opcheck, torch.compile, determinism.  The CUDA variants skip without a GPU."""
+shapes, bad input, opcheck, torch.compile, determinism, a volume past 2^31 elements.  The
+CUDA variants skip without a GPU."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """gwc_ops against gwc_ops.reference: forward, backward, dtypes, layouts, awkward shapes,
-bad input, opcheck, torch.compile, thread-count independence.  The CUDA variants skip
-without a GPU."""
+bad input, opcheck, torch.compile, thread-count independence, tensors past 2^31
+elements.  The CUDA variants skip without a GPU."""
 
 from __future__ import annotations
 
