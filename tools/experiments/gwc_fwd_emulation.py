@@ -8,9 +8,9 @@ with the kernel's copy loops and bounds (a copy of kE elements is either wholly 
 plane or zero-filled, which is asserted), forms each thread's sums from the staged windows
 with the kernel's indices, and writes the outputs with the kernel's epilogue: the columns
 of the thread's pixels stepped with wrap-around, x < d set to 0, the bounds of the last
-run of the plane, and the short path of warps whose threads are all interior.  Inputs are integer-valued, so the result is compared exactly with the
-formula, and every output element must be written once.  The kernel itself is tested on a
-GPU by tests/test_ops.py.
+run of the plane, and the short path of warps whose threads are all interior.  Inputs are
+integer-valued, so the result is compared exactly with the formula, and every output
+element must be written once.  The kernel itself is tested on a GPU by tests/test_ops.py.
 Run: python gwc_fwd_emulation.py
 """
 
