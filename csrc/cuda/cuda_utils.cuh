@@ -9,6 +9,7 @@
 
 #include <cstdint>
 #include <initializer_list>
+#include <type_traits>
 
 namespace gwc_ops {
 namespace cuda {
@@ -119,12 +120,26 @@ __device__ __forceinline__ void store4(T* p, const T (&vals)[4], int64_t x, int6
   }
 }
 
+// Element k (0: the lower half, 1: the upper) of the two bfloat16 packed in w, as float.
+// Its 16 bits are the float's upper half, so this is one shift or one mask; converting
+// the element itself takes a byte permute and a shift for the upper one, and those made up
+// much of the bf16 gwc_volume backward's instructions, bound by their issue (bench/NOTES.md).
+__device__ __forceinline__ float bf16_in_word(uint32_t w, int k) {
+  return __uint_as_float(k == 0 ? w << 16 : w & 0xffff0000u);
+}
+
 // Four consecutive values at p (shared or global), aligned for Vec4<T>, converted to A.
 template <typename T, typename A>
 __device__ __forceinline__ void load4(const T* p, A (&out)[4]) {
-  const Vec4<T> v = *reinterpret_cast<const Vec4<T>*>(p);
+  if constexpr (std::is_same_v<T, c10::BFloat16> && std::is_same_v<A, float>) {
+    const uint2 v = *reinterpret_cast<const uint2*>(p);
 #pragma unroll
-  for (int j = 0; j < 4; ++j) out[j] = static_cast<A>(v.v[j]);
+    for (int j = 0; j < 4; ++j) out[j] = bf16_in_word(j < 2 ? v.x : v.y, j % 2);
+  } else {
+    const Vec4<T> v = *reinterpret_cast<const Vec4<T>*>(p);
+#pragma unroll
+    for (int j = 0; j < 4; ++j) out[j] = static_cast<A>(v.v[j]);
+  }
 }
 
 // An unsigned type of each copy width, for the plain-copy path of cp_async.

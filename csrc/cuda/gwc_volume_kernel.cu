@@ -341,7 +341,8 @@ int64_t backward_smem_elems(int64_t span) {
 
 // The four elements p[off + j], j < 4, of a 2-byte type, converted to A.  p is 8-byte
 // aligned shared memory and off in [0, 8), a constant once the caller's loop is unrolled:
-// one or two aligned 8-byte loads, and for odd off a byte permute per word.
+// one or two aligned 8-byte loads, then for bfloat16 one instruction per element from the
+// word that holds it (cuda::bf16_in_word), for half a byte permute per word for odd off.
 template <typename T, typename A>
 __device__ __forceinline__ void load4_at(const T* p, int off, A (&out)[kVec]) {
   static_assert(sizeof(T) == 2 && sizeof(cuda::Vec4<T>) == sizeof(uint2), "a 2-byte type");
@@ -349,13 +350,18 @@ __device__ __forceinline__ void load4_at(const T* p, int off, A (&out)[kVec]) {
   const uint2* q = reinterpret_cast<const uint2*>(p) + off / 4;
   const uint2 a = q[0], b = s == 0 ? make_uint2(0, 0) : q[1];
   const uint32_t w[4] = {a.x, a.y, b.x, b.y};
-  uint32_t r[2];
+  if constexpr (std::is_same_v<T, c10::BFloat16> && std::is_same_v<A, float>) {
 #pragma unroll
-  for (int k = 0; k < 2; ++k)
-    r[k] = s % 2 == 0 ? w[s / 2 + k] : __byte_perm(w[s / 2 + k], w[s / 2 + k + 1], 0x5432);
-  const cuda::Vec4<T> v = __builtin_bit_cast(cuda::Vec4<T>, make_uint2(r[0], r[1]));
+    for (int j = 0; j < kVec; ++j) out[j] = cuda::bf16_in_word(w[(s + j) / 2], (s + j) % 2);
+  } else {
+    uint32_t r[2];
 #pragma unroll
-  for (int j = 0; j < kVec; ++j) out[j] = static_cast<A>(v.v[j]);
+    for (int k = 0; k < 2; ++k)
+      r[k] = s % 2 == 0 ? w[s / 2 + k] : __byte_perm(w[s / 2 + k], w[s / 2 + k + 1], 0x5432);
+    const cuda::Vec4<T> v = __builtin_bit_cast(cuda::Vec4<T>, make_uint2(r[0], r[1]));
+#pragma unroll
+    for (int j = 0; j < kVec; ++j) out[j] = static_cast<A>(v.v[j]);
+  }
 }
 
 // Blocks per SM the backward's register budget is set for: 8 (64 registers) fills an SM
