@@ -204,9 +204,9 @@ class GwcNet(nn.Module):
     network and are what :func:`gwcnet.save_model` records; ``impl`` ("fused" or "reference")
     selects the cost-volume operators and may be changed at any time.
 
-    forward(left, right): [B, 3, H, W] each (H, W multiples of 16) -> list of [B, H, W] float32
+    forward(left, right): [B, 3, H, W] each (H, W multiples of 16) -> list of [B, H, W]
     disparities: four (from ``classif0``..``classif3``) in training mode, the last one alone
-    in eval mode.
+    in eval mode; float64 in a float64 model, float32 otherwise (also under autocast).
     """
 
     def __init__(

@@ -32,6 +32,7 @@ import importlib
 from types import ModuleType
 from typing import Optional, Tuple
 
+import torch
 from torch import Tensor
 
 __all__ = ["IMPLS", "Ops", "get_ops"]
@@ -105,11 +106,15 @@ class Ops:
             size: (H, W) of the output.
 
         Returns:
-            [B, H, W] float32 disparity ``sum_k k * softmax(upsampled cost)[k]``.
+            [B, H, W] disparity ``sum_k k * softmax(upsampled cost)[k]``: float64 for a
+            float64 cost, float32 otherwise.
         """
-        # Computed in float32 even under autocast or a half-precision model: a bf16 disparity in
-        # [0, 192) would be quantised to steps of up to 1 px, far above the network's accuracy.
-        return self._fn.upsample_soft_argmin(cost.float(), maxdisp, size)
+        # Half types are upcast (under autocast or in a half-precision model): a bf16 disparity
+        # in [0, 192) would be quantised to steps of up to 1 px, far above the network's
+        # accuracy. float32 and float64 costs keep their precision.
+        if cost.dtype not in (torch.float32, torch.float64):
+            cost = cost.float()
+        return self._fn.upsample_soft_argmin(cost, maxdisp, size)
 
 
 _CACHE: dict = {}

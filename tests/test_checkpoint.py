@@ -13,12 +13,9 @@ import torch
 from torch import nn
 
 import gwcnet
+from authors_fixtures import NAMES, authors_checkpoint, needs_fixtures  # noqa: F401
 from gwcnet.checkpoint import FORMAT, CheckpointError, infer_config, read_checkpoint, strip_prefixes
 
-FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "official_gwcnet"
-needs_fixtures = pytest.mark.skipif(
-    not FIXTURES.is_dir(), reason=f"fixture folder {FIXTURES} is absent"
-)
 
 
 def _small_model(name: str = "gwcnet-gc", **kwargs) -> gwcnet.GwcNet:
@@ -44,15 +41,34 @@ def _assert_same_weights(a: nn.Module, b: nn.Module) -> None:
 
 
 @needs_fixtures
-@pytest.mark.parametrize("name", ["gwcnet-g", "gwcnet-gc"])
-def test_authors_checkpoint_name_and_variant_are_inferred(name):
-    ckpt = read_checkpoint(FIXTURES / f"{name}.ckpt")
+@pytest.mark.parametrize("name", NAMES)
+def test_authors_checkpoint_name_and_variant_are_inferred(name, authors_checkpoint):
+    path = authors_checkpoint(name)
+    ckpt = read_checkpoint(path)
     assert ckpt.source_format == "authors"
     assert ckpt.name == name and ckpt.maxdisp == 192
-    model = gwcnet.load_model(FIXTURES / f"{name}.ckpt", impl="reference")
+    model = gwcnet.load_model(path, impl="reference")
     assert model.name == name and not model.training
     concat = 12 if name == "gwcnet-gc" else 0
     assert model.variant == {"base_channels": 32, "num_groups": 40, "concat_channels": concat}
+
+
+@needs_fixtures
+@pytest.mark.parametrize("name", NAMES)
+def test_authors_checkpoint_loads_every_weight_and_round_trips(name, authors_checkpoint, tmp_path):
+    path = authors_checkpoint(name)
+    raw = torch.load(path, weights_only=True)
+    assert set(raw) == {"epoch", "model", "optimizer"}
+    assert all(k.startswith("module.") for k in raw["model"])
+    model = gwcnet.load_model(path, impl="reference")
+    state = model.state_dict()
+    assert state.keys() == strip_prefixes(raw["model"]).keys()
+    for key, value in strip_prefixes(raw["model"]).items():
+        assert torch.equal(state[key], value), key
+    # The project's format keeps the authors' weights and the inferred description.
+    again = gwcnet.load_model(gwcnet.save_model(model, tmp_path / "own.pt"), impl="reference")
+    assert (again.name, again.maxdisp, again.variant) == (model.name, 192, model.variant)
+    _assert_same_weights(again, model)
 
 
 @pytest.mark.parametrize("prefix", ["module.", "_orig_mod.", "module.module."])

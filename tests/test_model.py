@@ -15,15 +15,17 @@ from pathlib import Path
 
 import pytest
 import torch
+from authors_fixtures import NAMES, authors_checkpoint, load_io, needs_fixtures, state_dict_keys  # noqa: F401
 from conftest import DEVICES
 
 import gwcnet
 from gwcnet.model import disparity_loss
 from gwcnet.ops import IMPLS, get_ops
 
-FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "official_gwcnet"
-NAMES = ("gwcnet-g", "gwcnet-gc")
-FIXTURE_TOL_PX = 1e-3  # float32 rounding where it is not amplified
+# Largest |error| against the authors' float64 outputs: float64 rounding (about 1e-10 px), and
+# float32 rounding amplified by the network (about 1e-2 px in train mode, where BatchNorm
+# normalises by batch statistics).
+FIXTURE_TOL_PX = {torch.float64: 1e-8, torch.float32: 2e-2}
 
 
 def _impl_available(impl: str) -> bool:
@@ -46,9 +48,6 @@ def _impl_param(impl: str):
 
 
 ALL_IMPLS = [_impl_param(impl) for impl in IMPLS]
-needs_fixtures = pytest.mark.skipif(
-    not FIXTURES.is_dir(), reason=f"fixture folder {FIXTURES} is absent"
-)
 needs_both_impls = pytest.mark.skipif(
     not all(map(_impl_available, IMPLS)),
     reason="needs both impls: gwc_ops with its compiled extension is not importable",
@@ -75,7 +74,7 @@ def _stereo_pair(batch: int, height: int, width: int, seed: int = 0):
 @needs_fixtures
 @pytest.mark.parametrize("name", NAMES)
 def test_state_dict_matches_authors_keys_and_shapes(name):
-    expected = json.loads((FIXTURES / "state_dict_keys.json").read_text())[name]
+    expected = state_dict_keys(name)
     model = gwcnet.build_model(name, impl="reference")
     got = {f"module.{k}": list(v.shape) for k, v in model.state_dict().items()}
     assert sorted(set(got) - set(expected)) == []
@@ -85,35 +84,28 @@ def test_state_dict_matches_authors_keys_and_shapes(name):
 
 @pytest.mark.slow
 @needs_fixtures
+@pytest.mark.filterwarnings("ignore:TF32 acceleration on top of oneDNN")
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 @pytest.mark.parametrize("mode", ["eval", "train"])
 @pytest.mark.parametrize("impl", ALL_IMPLS)
 @pytest.mark.parametrize("name", NAMES)
-def test_reproduces_authors_outputs(name, impl, mode):
-    model = gwcnet.load_model(FIXTURES / f"{name}.ckpt", impl=impl)
-    io = torch.load(FIXTURES / f"{name}_io.pt", weights_only=True)
+def test_reproduces_authors_outputs(name, impl, mode, dtype, authors_checkpoint):
+    model = gwcnet.load_model(authors_checkpoint(name), impl=impl).to(dtype)
+    io = load_io(name)
     # Training mode on the freshly loaded model: BatchNorm uses the batch statistics.
     model.train(mode == "train")
-    with torch.no_grad():
-        preds = model(io["left"], io["right"])
+    # ATen's own convolutions, not oneDNN's: oneDNN's float32 algorithms round more coarsely
+    # (gwcnet-g, train mode: 2.2e-2 px at 6 of 32768 pixels with them, 7.6e-3 px without, on a
+    # 2-core x86 CI machine), and the bound judges this model, not a convolution library.
+    with torch.no_grad(), torch.backends.mkldnn.flags(enabled=False):
+        preds = model(io["left"].to(dtype), io["right"].to(dtype))
     expected = io[mode]
     assert len(preds) == len(expected) == (4 if mode == "train" else 1)
     for pred, exp in zip(preds, expected):
-        assert pred.shape == exp.shape and pred.dtype == torch.float32
-    errors = [(p - e).abs().max().item() for p, e in zip(preds, expected)]
-    bounds = [FIXTURE_TOL_PX] * len(errors)
-    if max(errors) >= FIXTURE_TOL_PX:
-        # The fixtures are one float32 run of the authors' code on some CPU.  In train mode
-        # BatchNorm normalises by batch statistics, which amplifies float32 rounding until it
-        # differs between CPUs' kernels by more than FIXTURE_TOL_PX (1e-2 px between an
-        # AVX2-only machine and the fixtures).  Then each output's bound adds twice this
-        # model's own float32 rounding, measured against its float64 run: an
-        # architecture-exact model is as far from the authors' float32 run as from its own
-        # float64 one, within rounding.
-        with torch.no_grad():
-            exact = model.double()(io["left"].double(), io["right"].double())
-        bounds = [b + 2 * (p.double() - x).abs().max().item() for b, p, x in zip(bounds, preds, exact)]
-    assert all(e < b for e, b in zip(errors, bounds)), (
-        f"{name} {impl} {mode}: max |error| per output {errors}, bounds {bounds}"
+        assert pred.shape == exp.shape and pred.dtype == dtype
+    errors = [(p.double() - e.double()).abs().max().item() for p, e in zip(preds, expected)]
+    assert max(errors) < FIXTURE_TOL_PX[dtype], (
+        f"{name} {impl} {mode} {dtype}: max |error| per output {errors}"
     )
 
 
@@ -224,6 +216,21 @@ def test_bf16_autocast_gives_float32_disparity():
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         (pred,) = model(left, right)
     assert pred.dtype == torch.float32 and torch.isfinite(pred).all()
+
+
+@pytest.mark.parametrize("impl", ALL_IMPLS)
+@pytest.mark.parametrize(
+    "dtype, out_dtype",
+    [(torch.float64, torch.float64), (torch.float32, torch.float32),
+     (torch.bfloat16, torch.float32), (torch.float16, torch.float32)],
+)
+def test_disparity_head_keeps_full_precision_and_upcasts_half_types(impl, dtype, out_dtype):
+    cost = torch.randn(1, 1, 4, 4, 8, dtype=torch.float64)
+    pred = get_ops(impl).disparity_head(cost.to(dtype), 16, (16, 32))
+    assert pred.dtype == out_dtype and pred.shape == (1, 16, 32)
+    exact = get_ops("reference").disparity_head(cost, 16, (16, 32))
+    tol = 1e-12 if dtype == torch.float64 else 1e-4 if dtype == torch.float32 else 0.2
+    assert (pred.double() - exact).abs().max().item() < tol
 
 
 def test_weight_init_follows_authors():
