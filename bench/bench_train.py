@@ -32,8 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 # Benchmark the checkout this script lives in, installed or not.
 sys.path.insert(0, str(REPO))
 
-from gwcnet import data as gdata  # noqa: E402
+from gwcnet.datasets import SyntheticDataset, collate  # noqa: E402
 from gwcnet.evaluate import default_workers, synthetic_config  # noqa: E402
+from gwcnet.sampler import ResumableSampler  # noqa: E402
 from gwcnet.transforms import parse_size, train_transform  # noqa: E402
 
 COLUMNS = ("impl", "status", "steps", "steps_per_s", "samples_per_s", "peak_gib",
@@ -43,10 +44,10 @@ COLUMNS = ("impl", "status", "steps", "steps_per_s", "samples_per_s", "peak_gib"
 def data_throughput(crop: tuple[int, int], maxdisp: int, batch: int, workers: int,
                     seconds: float) -> float:
     """Samples/s of the synthetic training pipeline alone (``workers`` loader processes)."""
-    ds = gdata.SyntheticDataset(100000, synthetic_config(*crop, maxdisp), train_transform(crop))
-    sampler = gdata.ResumableSampler(len(ds), batch, seed=0)
+    ds = SyntheticDataset(100000, synthetic_config(*crop, maxdisp), train_transform(crop))
+    sampler = ResumableSampler(len(ds), batch, seed=0)
     loader = DataLoader(ds, batch_size=batch, sampler=sampler, num_workers=workers,
-                        collate_fn=gdata.collate)
+                        collate_fn=collate)
     it = iter(loader)
     next(it)  # worker start-up is not throughput
     start, n = time.perf_counter(), 0

@@ -19,7 +19,6 @@ Every file is read with ``torch.load(..., weights_only=True)``: no arbitrary cod
 from __future__ import annotations
 
 import os
-import uuid
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from torch import Tensor, nn
 
 from .model import DEFAULT_MAXDISP, GwcNet, build_model, resolve_variant
 from .ops import get_ops
+from .utils import atomic_write
 
 __all__ = [
     "CheckpointError",
@@ -316,21 +316,6 @@ def _check_loadable(obj: Any, where: str) -> None:
         )
 
 
-def _atomic_save(obj: Any, path: Path) -> None:
-    # Written next to the target and renamed into place: a crash mid-write never leaves a
-    # truncated checkpoint under the final name, and readers see the old or the new file.
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def save_model(
     model: nn.Module,
     path: PathLike,
@@ -368,5 +353,5 @@ def save_model(
         "extra": extra,
     }
     path = Path(path)
-    _atomic_save(payload, path)
-    return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write(path, lambda f: torch.save(payload, f))

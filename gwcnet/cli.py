@@ -24,7 +24,7 @@ COMMANDS = {
     "demo": ("gwcnet.demo", "run on scikit-image's Middlebury Motorcycle pair"),
     "train": ("gwcnet.train", "train GwcNet"),
     "evaluate": ("gwcnet.evaluate", "evaluate a checkpoint on a data set"),
-    "make-lists": ("gwcnet.data", "write the file lists of a data set"),
+    "make-lists": ("gwcnet.lists", "write the file lists of a data set"),
 }
 
 

@@ -14,7 +14,6 @@ zips them.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -31,32 +30,23 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
-from . import data as gdata
+from .datasets import DATASETS, DEFAULT_PROTOCOL, StereoDataset, collate, open_dataset
 from .io import write_kitti_disparity
+from .lists import add_discovery_arguments
 from .metrics import METRIC_NAMES, MetricAverager
 from .predict import add_model_arguments, model_from_args
 from .synthetic import SyntheticConfig
 from .transforms import PROTOCOLS, parse_size, eval_transform
+from .utils import atomic_write, atomic_write_text, autocast
 
-__all__ = ["AMP_DTYPES", "autocast", "crop_to_original", "evaluate_dataset",
-           "write_kitti_submission", "write_report", "write_json", "json_safe", "add_parser",
-           "main"]
+__all__ = ["crop_to_original", "evaluate_dataset", "write_kitti_submission", "write_report",
+           "write_json", "json_safe", "add_parser", "main"]
 
-AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 # Splits evaluated by default: the authors' validation/test split of each data set.
 DEFAULT_SPLIT = {"synthetic": "val", "sceneflow": "test", "kitti2015": "val", "kitti2012": "val",
                  "middlebury": "train"}
 # Synthetic disparities span this fraction of the network's range (the rest is headroom).
 SYNTHETIC_DISP_FRACTION = 0.75
-
-
-def autocast(amp: str, device: torch.device):
-    """``torch.autocast`` for ``amp`` in :data:`AMP_DTYPES` (a no-op context for "none")."""
-    if amp not in AMP_DTYPES:
-        raise ValueError(f"amp must be one of {', '.join(AMP_DTYPES)}, got {amp!r}")
-    if AMP_DTYPES[amp] is None:
-        return contextlib.nullcontext()
-    return torch.autocast(device_type=device.type, dtype=AMP_DTYPES[amp])
 
 
 def synthetic_config(height: int, width: int, maxdisp: int) -> SyntheticConfig:
@@ -79,7 +69,7 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def evaluate_dataset(model: nn.Module, dataset: gdata.StereoDataset, *, device: torch.device,
+def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.device,
                      amp: str = "none", batch_size: int = 1, workers: int = 0,
                      maxdisp: int | None = None, min_valid_ratio: float = 0.1,
                      max_images: int | None = None, progress: bool = False,
@@ -102,7 +92,7 @@ def evaluate_dataset(model: nn.Module, dataset: gdata.StereoDataset, *, device: 
     if max_images is not None and max_images < len(dataset):
         dataset = Subset(dataset, range(max_images))
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers,
-                        collate_fn=gdata.collate, pin_memory=device.type == "cuda")
+                        collate_fn=collate, pin_memory=device.type == "cuda")
     averager = MetricAverager(min_valid_ratio)
     per_image: list[dict] = []
     unreadable: list[str] = []
@@ -191,13 +181,13 @@ def write_kitti_submission(predictions: Iterable[tuple[str, np.ndarray]],
         names.append(base)
     if not names:
         raise ValueError("no predictions to write into the KITTI submission")
-    zip_path = out_dir / "submission.zip"
-    tmp = zip_path.with_name(f".{zip_path.name}.{os.getpid()}.tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for base in sorted(names):
-            zf.write(disp_dir / base, f"disp_0/{base}")
-    os.replace(tmp, zip_path)
-    return zip_path
+
+    def write_zip(f) -> None:
+        with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for base in sorted(names):
+                zf.write(disp_dir / base, f"disp_0/{base}")
+
+    return atomic_write(out_dir / "submission.zip", write_zip)
 
 
 def _markdown(report: dict) -> str:
@@ -231,12 +221,6 @@ def _markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def json_safe(value):
     """NaN/inf -> None (strict JSON has no such numbers), recursively."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -250,7 +234,7 @@ def json_safe(value):
 
 def write_json(path: str | os.PathLike, obj) -> None:
     """Write ``obj`` as indented strict JSON (non-finite floats as null), atomically."""
-    _atomic_write(Path(path), json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
 
 
 def write_report(report: dict, out_dir: str | os.PathLike) -> tuple[Path, Path]:
@@ -260,7 +244,7 @@ def write_report(report: dict, out_dir: str | os.PathLike) -> tuple[Path, Path]:
     stem = f"report_{report['dataset']}_{report['split']}"
     json_path, md_path = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
     write_json(json_path, report)
-    _atomic_write(md_path, _markdown(report))
+    atomic_write_text(md_path, _markdown(report))
     return json_path, md_path
 
 
@@ -269,10 +253,10 @@ def write_report(report: dict, out_dir: str | os.PathLike) -> tuple[Path, Path]:
 def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     """Data set selection options shared by ``train`` and ``evaluate``."""
     g = parser.add_argument_group("data")
-    g.add_argument("--dataset", choices=gdata.DATASETS, default="synthetic",
+    g.add_argument("--dataset", choices=DATASETS, default="synthetic",
                    help="data set (default: synthetic, generated on the fly)")
     g.add_argument("--datapath", default=None, help="root folder of the data set")
-    gdata.add_discovery_arguments(g)
+    add_discovery_arguments(g)
     g.add_argument("--workers", type=int, default=None,
                    help="data loading processes (default: 0 on the CPU, else up to 12)")
 
@@ -324,19 +308,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def open_eval_dataset(args: argparse.Namespace, maxdisp: int) -> tuple[gdata.StereoDataset, str,
-                                                                        str]:
+def open_eval_dataset(args: argparse.Namespace, maxdisp: int) -> tuple[StereoDataset, str, str]:
     """The data set, split and protocol that ``args`` describe."""
     split = args.split or DEFAULT_SPLIT[args.dataset]
-    protocol = args.protocol or gdata.DEFAULT_PROTOCOL[args.dataset]
+    protocol = args.protocol or DEFAULT_PROTOCOL[args.dataset]
     size = parse_size(args.size, "--size") if args.size else None
     h, w = parse_size(args.synthetic_size, "--synthetic-size")
-    ds = gdata.open_dataset(args.dataset, root=args.datapath, list_file=args.testlist,
-                            split=split, transform=eval_transform(protocol, size),
-                            seed=args.seed, on_error="skip",
-                            synthetic_length=args.synthetic_samples,
-                            synthetic_config=synthetic_config(h, w, maxdisp), pass_=args.pass_,
-                            gt=args.gt, resolution=args.resolution)
+    ds = open_dataset(args.dataset, root=args.datapath, list_file=args.testlist, split=split,
+                      transform=eval_transform(protocol, size), seed=args.seed,
+                      on_error="skip", synthetic_length=args.synthetic_samples,
+                      synthetic_config=synthetic_config(h, w, maxdisp), pass_=args.pass_,
+                      gt=args.gt, resolution=args.resolution)
     return ds, split, protocol
 
 

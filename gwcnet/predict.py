@@ -10,7 +10,6 @@ the input size.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import glob
 import json
 import os
@@ -27,12 +26,13 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from .checkpoint import load_model
-from .data import read_list
 from .io import read_disparity, read_image, write_kitti_disparity, write_pfm
+from .lists import read_list
 from .metrics import MetricAverager, valid_mask
 from .model import DEFAULT_MAXDISP, MODEL_NAMES, SIZE_MULTIPLE, build_model
 from .ops import IMPLS
 from .transforms import normalize
+from .utils import autocast
 from .visualize import write_disparity_image, write_error_image
 
 __all__ = [
@@ -104,14 +104,6 @@ def _normalise_and_pad(images: Tensor) -> Tuple[Tensor, int]:
     return F.pad(normalize(images), (0, right, top, 0), mode="constant", value=0.0), top
 
 
-def _autocast(amp: Optional[str], device: torch.device):
-    if amp is None or amp == "none":
-        return contextlib.nullcontext()
-    if amp == "bf16":
-        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
-    raise ValueError(f"amp must be one of {AMP_MODES} or None, got {amp!r}")
-
-
 def _model_device(model: nn.Module) -> torch.device:
     param = next(model.parameters(), None)
     return param.device if param is not None else torch.device("cpu")
@@ -140,7 +132,7 @@ def predict(model: nn.Module, left: ImageLike, right: ImageLike,
     else:
         dev = torch.device(device)
         model.to(dev)
-    _autocast(amp, dev)  # reject a bad amp value before any work
+    autocast(amp, dev, AMP_MODES)  # reject a bad amp value before any work
     left_t, batched = _to_unit_batch(left, "left", dev)
     right_t, _ = _to_unit_batch(right, "right", dev)
     if left_t.shape != right_t.shape:
@@ -152,7 +144,7 @@ def predict(model: nn.Module, left: ImageLike, right: ImageLike,
     was_training = model.training
     model.eval()
     try:
-        with torch.no_grad(), _autocast(amp, dev):
+        with torch.no_grad(), autocast(amp, dev, AMP_MODES):
             disp = model(left_p, right_p)[-1]
     finally:
         model.train(was_training)

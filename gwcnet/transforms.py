@@ -26,10 +26,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from .model import SIZE_MULTIPLE
+
 __all__ = [
     "IMAGENET_MEAN",
     "IMAGENET_STD",
-    "SIZE_MULTIPLE",
     "PROTOCOLS",
     "Compose",
     "RandomScale",
@@ -49,8 +50,6 @@ __all__ = [
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-# GwcNet needs H and W divisible by 16 (see gwcnet.model.SIZE_MULTIPLE).
-SIZE_MULTIPLE = 16
 # Test protocols of the authors: Scene Flow is cropped to its bottom-right 960x512, KITTI is
 # padded on the top and right to 1248x384; "pad16" pads any size to the next multiple of 16.
 PROTOCOLS = ("sceneflow", "kitti", "pad16", "none")

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from gwcnet import read_checkpoint, train
+from gwcnet import read_checkpoint, train, trainer
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["--crop", "32x64", "--maxdisp", "16", "--model", "gwcnet-g", "--base-channels", "2",
@@ -67,7 +67,7 @@ def test_two_process_gloo_run_matches_one_process(tmp_path):
     for a, b in zip(ddp_rows, one_rows):
         assert a == pytest.approx(b, rel=1e-5)
     # Both wrote a checkpoint of the same model after the same steps.
-    a = read_checkpoint(ddp_dir / train.LATEST)
-    b = read_checkpoint(tmp_path / "one" / train.LATEST)
+    a = read_checkpoint(ddp_dir / trainer.LATEST)
+    b = read_checkpoint(tmp_path / "one" / trainer.LATEST)
     assert a.step == b.step == 2 and a.extra["world_size"] == 2
     assert a.state_dict.keys() == b.state_dict.keys()

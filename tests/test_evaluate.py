@@ -14,11 +14,12 @@ from torch import nn
 
 from gwcnet import build_model, save_model
 from gwcnet import cli
-from gwcnet import data as gdata
 from gwcnet import evaluate as ev
 from gwcnet import io as gio
+from gwcnet.datasets import ListDataset, StereoDataset, open_dataset
+from gwcnet.lists import discover_kitti
 from gwcnet.transforms import eval_transform
-from test_data import make_kitti_tree, make_middlebury_tree
+from data_trees import make_kitti_tree, make_middlebury_tree
 
 
 class FixedModel(nn.Module):
@@ -59,8 +60,8 @@ def test_metrics_match_hand_computation_with_kitti_protocol(tmp_path):
     gt26[beyond] = 200.0
     gio.write_kitti_disparity(tmp_path / "training/disp_occ_0/000026_10.png", gt26, gt26 > 0)
     written[26] = np.round(gt26 * 256) / 256
-    ds = gdata.ListDataset(tmp_path, gdata.discover_kitti(tmp_path, 2015, "val"),
-                           eval_transform("kitti"), on_error="skip")
+    ds = ListDataset(tmp_path, discover_kitti(tmp_path, 2015, "val"),
+                     eval_transform("kitti"), on_error="skip")
     model = FixedModel(constant(5.0))
     report = ev.evaluate_dataset(model, ds, device=torch.device("cpu"), batch_size=2)
     assert model.calls == [(2, 3, 384, 1248), (1, 3, 384, 1248)]  # padded as the authors do
@@ -80,7 +81,7 @@ def test_d1_needs_both_thresholds():
     gt = torch.tensor([[[10.0, 100.0, 100.0, 50.0]]])
     pred = gt + torch.tensor([[[4.0, 4.0, 6.0, 2.9]]])  # outlier, 4% (no), 6% (yes), < 3 px
 
-    class One(gdata.StereoDataset):
+    class One(StereoDataset):
         def __len__(self):
             return 1
 
@@ -116,8 +117,8 @@ def test_submission_writer_format(tmp_path):
 
 def test_submission_crops_padding_back_to_original_size(tmp_path):
     make_kitti_tree(tmp_path, 2015, train_ids=(), test_ids=(0, 1), h=30, w=45)
-    ds = gdata.ListDataset(tmp_path, gdata.discover_kitti(tmp_path, 2015, "test"),
-                           eval_transform("kitti"))
+    ds = ListDataset(tmp_path, discover_kitti(tmp_path, 2015, "test"),
+                     eval_transform("kitti"))
     ramp = lambda b, h, w: (0.25 * torch.arange(w).view(1, 1, w) + 0.5 * torch.arange(h).view(
         1, h, 1) + 0.3).expand(b, h, w)  # noqa: E731
     preds = []
@@ -139,8 +140,8 @@ def test_submission_crops_padding_back_to_original_size(tmp_path):
 
 def test_crop_protocol_cannot_make_a_submission(tmp_path):
     make_kitti_tree(tmp_path, 2015, train_ids=(), test_ids=(0,), h=40, w=60)
-    ds = gdata.ListDataset(tmp_path, gdata.discover_kitti(tmp_path, 2015, "test"),
-                           eval_transform("sceneflow", (32, 48)))
+    ds = ListDataset(tmp_path, discover_kitti(tmp_path, 2015, "test"),
+                     eval_transform("sceneflow", (32, 48)))
     with pytest.raises(ValueError, match="padding protocol"):
         ev.evaluate_dataset(FixedModel(constant(1.0)), ds, device=torch.device("cpu"),
                             on_prediction=lambda name, d: None)
@@ -149,8 +150,8 @@ def test_crop_protocol_cannot_make_a_submission(tmp_path):
 def test_middlebury_report_with_unreadable_sample(tmp_path):
     make_middlebury_tree(tmp_path / "MiddEval3", "eval3")
     (tmp_path / "MiddEval3/trainingQ/Motorcycle/im1.png").write_bytes(b"broken")
-    ds = gdata.open_dataset("middlebury", root=tmp_path, split="train",
-                            transform=eval_transform("pad16"), on_error="skip")
+    ds = open_dataset("middlebury", root=tmp_path, split="train",
+                      transform=eval_transform("pad16"), on_error="skip")
     report = ev.evaluate_dataset(FixedModel(constant(3.0)), ds, device=torch.device("cpu"))
     assert report["images"] == 1 and len(report["unreadable"]) == 1
     assert "Motorcycle/im1.png" in report["unreadable"][0]

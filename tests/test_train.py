@@ -14,7 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from gwcnet import read_checkpoint, train
+from gwcnet import read_checkpoint, train, trainer
+from gwcnet.model import LOSS_WEIGHTS
+from gwcnet.train_utils import learning_rate, parse_lrepochs
 
 # A tiny network on tiny crops: a step takes a fraction of a second on the CPU.
 TINY = ["--crop", "32x64", "--maxdisp", "16", "--model", "gwcnet-g", "--base-channels", "2",
@@ -37,21 +39,21 @@ def weights(path: Path) -> dict:
 
 
 def test_lrepochs_schedule():
-    milestones, factor = train.parse_lrepochs("10,12,14,16:2")
+    milestones, factor = parse_lrepochs("10,12,14,16:2")
     assert (milestones, factor) == ([10, 12, 14, 16], 2.0)
-    lrs = [train.learning_rate(1e-3, e, milestones, factor) for e in (0, 9, 10, 12, 15, 16)]
+    lrs = [learning_rate(1e-3, e, milestones, factor) for e in (0, 9, 10, 12, 15, 16)]
     assert lrs == pytest.approx([1e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5])
-    assert train.learning_rate(1e-3, 250, *train.parse_lrepochs("200:10")) == pytest.approx(1e-4)
+    assert learning_rate(1e-3, 250, *parse_lrepochs("200:10")) == pytest.approx(1e-4)
     for bad in ("10,12", "a:2", "10:0", ":2"):
         with pytest.raises(ValueError, match="--lrepochs"):
-            train.parse_lrepochs(bad)
+            parse_lrepochs(bad)
 
 
 def test_paper_defaults():
     a = train.parse_args(["--logdir", "x"])
     assert (a.lr, a.lrepochs, a.epochs, a.batch_size, a.crop, a.dataset, a.amp) == (
         1e-3, "10,12,14,16:2", 16, 16, "256x512", "synthetic", "none")
-    assert train.LOSS_WEIGHTS == (0.5, 0.5, 0.7, 1.0)
+    assert LOSS_WEIGHTS == (0.5, 0.5, 0.7, 1.0)
 
 
 def test_overfits_a_fixed_batch_and_logs(tmp_path):
@@ -71,7 +73,7 @@ def test_overfits_a_fixed_batch_and_logs(tmp_path):
     assert on_disk["step"] == 10 and on_disk["peak_memory_allocated_bytes"] == [0]
     # Every epoch (one step each here) leaves the authors' per-epoch checkpoint.
     assert (logdir / "checkpoint_000009.ckpt").is_file()
-    assert os.path.samefile(logdir / "checkpoint_000009.ckpt", logdir / train.LATEST)
+    assert os.path.samefile(logdir / "checkpoint_000009.ckpt", logdir / trainer.LATEST)
     # TensorBoard scalars (losses, metrics, lr) and images.
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     acc = EventAccumulator(str(logdir), size_guidance={"images": 0}).Reload()
@@ -106,7 +108,7 @@ def test_crash_and_resume_match_an_uninterrupted_run(tmp_path, monkeypatch):
     its data in 2 worker processes, the others in this one)."""
     run(tmp_path, "whole", *RESUME, "--max-steps", "6", "--workers", "2")
 
-    real_step = train.Trainer.train_step
+    real_step = trainer.Trainer.train_step
     calls = []
 
     def crashing(self, batch, stop):
@@ -115,18 +117,18 @@ def test_crash_and_resume_match_an_uninterrupted_run(tmp_path, monkeypatch):
             raise RuntimeError("simulated crash")
         return real_step(self, batch, stop)
 
-    monkeypatch.setattr(train.Trainer, "train_step", crashing)
+    monkeypatch.setattr(trainer.Trainer, "train_step", crashing)
     with pytest.raises(RuntimeError, match="simulated crash"):
         run(tmp_path, "broken", *RESUME, "--max-steps", "6")
-    monkeypatch.setattr(train.Trainer, "train_step", real_step)
+    monkeypatch.setattr(trainer.Trainer, "train_step", real_step)
     broken = tmp_path / "broken"
-    assert read_checkpoint(broken / train.LATEST).extra["batch_in_epoch"] == 1
+    assert read_checkpoint(broken / trainer.LATEST).extra["batch_in_epoch"] == 1
     assert len(steps_csv(broken)) == 4
     first = run(tmp_path, "broken", *RESUME, "--max-steps", "5", "--resume")
     assert first["start_step"] == 4 and first["step"] == 5 and first["status"] == "max_steps"
     second = run(tmp_path, "broken", *RESUME, "--max-steps", "6", "--resume")
     assert second["start_step"] == 5 and second["steps_this_run"] == 1
-    _same_state(tmp_path / "whole" / train.LATEST, broken / train.LATEST)
+    _same_state(tmp_path / "whole" / trainer.LATEST, broken / trainer.LATEST)
     whole_rows, broken_rows = steps_csv(tmp_path / "whole"), steps_csv(broken)
     assert [r["step"] for r in broken_rows] == [str(i) for i in range(1, 7)]
     assert [r["loss"] for r in broken_rows] == [r["loss"] for r in whole_rows]
@@ -135,7 +137,7 @@ def test_crash_and_resume_match_an_uninterrupted_run(tmp_path, monkeypatch):
 
 def test_resume_refuses_changed_data_settings(tmp_path):
     run(tmp_path, "r", *RESUME, "--max-steps", "1")
-    with pytest.raises(train.TrainingError, match="--seed"):
+    with pytest.raises(trainer.TrainingError, match="--seed"):
         run(tmp_path, "r", *RESUME, "--max-steps", "2", "--resume", "--seed", "5")
 
 
@@ -145,7 +147,7 @@ def test_nonfinite_loss_skips_the_step(tmp_path, monkeypatch):
     base = ["--batch-size", "1", "--synthetic-size", "4", "--no-val", "--no-tensorboard",
             "--save-every", "1000"]
     run(tmp_path, "one", *base, "--max-steps", "1")
-    real_loss = train.disparity_loss
+    real_loss = trainer.disparity_loss
     calls = []
 
     def nan_in_step_2(preds, gt, maxdisp, weights):
@@ -154,21 +156,21 @@ def test_nonfinite_loss_skips_the_step(tmp_path, monkeypatch):
         # 4 outputs per step: calls 5..8 belong to step 2.
         return loss * float("nan") if 5 <= len(calls) <= 8 else loss
 
-    monkeypatch.setattr(train, "disparity_loss", nan_in_step_2)
+    monkeypatch.setattr(trainer, "disparity_loss", nan_in_step_2)
     summary = run(tmp_path, "two", *base, "--max-steps", "2")
     assert summary["skipped_nonfinite"] == 1
     rows = steps_csv(tmp_path / "two")
     assert rows[1]["skipped"] == "1" and rows[0]["skipped"] == "0"
-    one, two = read_checkpoint(tmp_path / "one" / train.LATEST), read_checkpoint(
-        tmp_path / "two" / train.LATEST)
+    one, two = read_checkpoint(tmp_path / "one" / trainer.LATEST), read_checkpoint(
+        tmp_path / "two" / trainer.LATEST)
     for key, value in one.state_dict.items():
         assert torch.equal(value, two.state_dict[key]), key  # includes BN running stats
     assert two.extra["optimizer"]["state"][0]["step"] == 1
 
 
 def test_nonfinite_limit_message(tmp_path, monkeypatch, capsys):
-    real_loss = train.disparity_loss
-    monkeypatch.setattr(train, "disparity_loss", lambda *a: real_loss(*a) * float("inf"))
+    real_loss = trainer.disparity_loss
+    monkeypatch.setattr(trainer, "disparity_loss", lambda *a: real_loss(*a) * float("inf"))
     args = train.parse_args(["--logdir", str(tmp_path / "nan"), *TINY, "--batch-size", "1",
                              "--synthetic-size", "4", "--no-val", "--no-tensorboard",
                              "--max-steps", "5", "--max-nonfinite", "1"])
@@ -187,13 +189,13 @@ def test_amp_modes_and_missing_tensorboard(tmp_path, monkeypatch):
         log = (tmp_path / amp / "train.log").read_text()
         assert "TensorBoard logging is off" in log and "tensorboard" in log
         assert not list((tmp_path / amp).glob("events.out.tfevents*"))
-    ckpt = read_checkpoint(tmp_path / "fp16" / train.LATEST)
+    ckpt = read_checkpoint(tmp_path / "fp16" / trainer.LATEST)
     assert ckpt.extra["scaler"]["scale"] > 0
 
 
 def test_finetune_from_checkpoint_and_argument_errors(tmp_path):
     run(tmp_path, "pre", *RESUME, "--max-steps", "1")
-    pre = tmp_path / "pre" / train.LATEST
+    pre = tmp_path / "pre" / trainer.LATEST
     summary = run(tmp_path, "ft", *RESUME, "--max-steps", "1", "--loadckpt", str(pre),
                   "--lr", "1e-4")
     assert summary["start_step"] == 0  # weights only: a new schedule
@@ -230,11 +232,11 @@ def test_sigterm_checkpoints_and_exits(tmp_path):
             proc.kill()
     assert proc.returncode == 143, out.decode()[-2000:]
     done = len(steps_csv(logdir))
-    assert read_checkpoint(logdir / train.LATEST).step == done
+    assert read_checkpoint(logdir / trainer.LATEST).step == done
     assert json.loads((logdir / "summary.json").read_text())["status"] == "interrupted"
 
 
 def test_new_run_refuses_a_used_logdir(tmp_path):
     run(tmp_path, "used", *RESUME, "--max-steps", "1")
-    with pytest.raises(train.TrainingError, match="already holds a run.*--resume"):
+    with pytest.raises(trainer.TrainingError, match="already holds a run.*--resume"):
         run(tmp_path, "used", *RESUME, "--max-steps", "1")
