@@ -5,12 +5,15 @@ benchmark's images downsampled 4x) and the ground-truth disparity at that resolu
 at most 60 px; unknown pixels are ``inf`` in recent scikit-image, NaN in its docstring: both
 count as unknown).
 
-The default is the authors' test setting: full resolution (padded to 752x512) and maxdisp 192;
-the full-size GwcNet-gc takes 12-35 s for it on a 2-core CPU (2 GB of memory).  ``--scale``
-runs the network on a downscaled pair (area averaging) for speed; its disparity map is then
-upsampled back (bilinear, values divided by the scale), so EPE and Middlebury's bad-2.0 are
-always scored at the ground truth's resolution.  ``--maxdisp`` is the range at the *network's*
-resolution.
+Without ``--loadckpt`` the demo runs the pretrained weights that ship with gwcnet
+(:func:`gwcnet.load_pretrained`), or random ones, loudly flagged, where none ship.  The default
+is the authors' test setting: full resolution (padded to 752x512) and maxdisp 192; the
+full-size GwcNet-gc takes 12-35 s for it on a 2-core CPU (2 GB of memory).  ``--scale`` runs
+the network on a downscaled pair (area averaging) for speed; its disparity map is then
+upsampled back (bilinear, values divided by the scale), so that the scores are always taken at
+the ground truth's resolution: EPE and Middlebury's bad-2.0 over every pixel with finite ground
+truth, beside those of OpenCV's SGBM on the same pair where OpenCV is installed
+(:mod:`gwcnet.baselines`).  ``--maxdisp`` is the range at the *network's* resolution.
 """
 
 from __future__ import annotations
@@ -25,12 +28,13 @@ import torch.nn.functional as F
 from PIL import Image
 from skimage.data import stereo_motorcycle
 
+from . import baselines
 from .metrics import disparity_metrics, valid_mask
 from .predict import add_model_arguments, format_metrics, model_from_args, predict, \
     write_prediction
 from .visualize import write_disparity_image
 
-__all__ = ["load_motorcycle", "add_parser", "main"]
+__all__ = ["load_motorcycle", "predict_motorcycle", "add_parser", "main"]
 
 
 def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -56,6 +60,43 @@ def _upsample_disparity(disp: np.ndarray, size: tuple[int, int], scale: float) -
     t = torch.from_numpy(disp)[None, None]
     up = F.interpolate(t, size=size, mode="bilinear", align_corners=False)[0, 0]
     return (up / scale).numpy()
+
+
+def predict_motorcycle(model: torch.nn.Module, scale: float = 1.0, amp: str | None = None,
+                       pair: tuple[np.ndarray, np.ndarray] | None = None
+                       ) -> tuple[np.ndarray, float]:
+    """The network's disparity of the Motorcycle pair at full size, and the seconds inference
+    took (synchronised, on the model's device).
+
+    The network sees the pair downscaled by ``scale`` in (0, 1]; its output is brought back to
+    500x741 full-size pixels.  ``pair``: the (left, right) images, if already loaded.
+    """
+    if not 0.0 < scale <= 1.0:
+        raise ValueError(f"--scale must be in (0, 1], got {scale}")
+    left, right = pair if pair is not None else load_motorcycle()[:2]
+    small_left, small_right = _resize(left, scale), _resize(right, scale)
+    start = time.perf_counter()
+    disp = predict(model, small_left, small_right, amp=amp)
+    elapsed = time.perf_counter() - start  # predict returns numpy: the device is done
+    return _upsample_disparity(disp, left.shape[:2], scale), elapsed
+
+
+def _comparison(disp: np.ndarray, gt: np.ndarray, left: np.ndarray, right: np.ndarray,
+                label: str) -> list[str]:
+    """Lines of the table of EPE and bad-2.0 of the network and of SGBM over the pixels with
+    finite ground truth."""
+    rows = [(label, baselines.scores(disp, gt))]
+    note = None
+    if baselines.opencv_available():
+        rows.append(("OpenCV SGBM (HH, 64 disparities, block 5)",
+                     baselines.scores(baselines.sgbm(left, right), gt)))
+    else:
+        note = "OpenCV SGBM: not installed (pip install 'gwcnet[sgbm]' to compare)"
+    width = max(len(name) for name, _ in rows)
+    lines = [f"scores over the {rows[0][1]['pixels']} pixels with ground truth:",
+             f"  {'method':<{width}}  {'EPE px':>7}  {'bad-2.0':>7}"]
+    lines += [f"  {name:<{width}}  {m['epe']:>7.3f}  {100 * m['bad2']:>6.2f}%" for name, m in rows]
+    return lines + ([note] if note else [])
 
 
 def _print_build_info() -> None:
@@ -95,11 +136,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"model {loaded.model.name}, maxdisp {loaded.model.maxdisp} at scale {args.scale:g}, "
           f"impl {args.impl}, device {loaded.device}, amp {args.amp}")
     print(f"weights: {loaded.weights}")
-    small_left, small_right = _resize(left, args.scale), _resize(right, args.scale)
-    start = time.perf_counter()
-    disp = predict(loaded.model, small_left, small_right, amp=args.amp)
-    elapsed = time.perf_counter() - start
-    disp = _upsample_disparity(disp, gt.shape, args.scale)
+    disp, elapsed = predict_motorcycle(loaded.model, args.scale, args.amp, (left, right))
     valid = valid_mask(gt, loaded.model.maxdisp / args.scale)
     out_dir = Path(args.out)
     # One colour range for prediction and ground truth, so that the two pictures compare.
@@ -108,15 +145,21 @@ def main(args: argparse.Namespace) -> int:
     gt_picture = out_dir / "motorcycle_gt_color.png"
     write_disparity_image(gt_picture, gt, valid, vmax=vmax)
     metrics = disparity_metrics(disp, gt, valid)
-    h, w = small_left.shape[:2]
+    h, w = _resize(left, args.scale).shape[:2]
     print(f"inference at {w}x{h}: {elapsed:.2f} s")
     print(f"vs ground truth at {gt.shape[1]}x{gt.shape[0]} ({int(valid.sum())} valid pixels): "
           f"{format_metrics(metrics)}")
     print(f"Middlebury bad-2.0: {100 * metrics['thres2']:.2f}%")
+    label = (f"GwcNet ({loaded.weights})" if loaded.trained
+             else "GwcNet (UNTRAINED random weights)")
+    print("\n".join(_comparison(disp, gt, left, right, label)))
     print("wrote " + ", ".join(str(p) for p in written + [gt_picture]))
     if loaded.trained:
-        print(f"weights used: trained checkpoint {loaded.weights}")
+        shipped = loaded.weights.startswith("pretrained ")
+        print(f"weights used: {loaded.weights} (shipped with gwcnet)" if shipped
+              else f"weights used: trained checkpoint {loaded.weights}")
     else:
-        print("weights used: UNTRAINED (random initialisation) -- no --loadckpt and no "
-              "$GWCNET_WEIGHTS; the disparity map and the numbers above are MEANINGLESS.")
+        print("weights used: UNTRAINED (random initialisation) -- no --loadckpt, no "
+              "$GWCNET_WEIGHTS and no pretrained weights (or --untrained); the disparity map "
+              "and the numbers above are MEANINGLESS.")
     return 0
