@@ -4,6 +4,8 @@
     a new GwcNet-g / GwcNet-gc (``gwcnet.model``).
 ``load_model(path, impl="fused", map_location="cpu")`` / ``save_model(model, path, ...)``
     checkpoints in the authors' or the project's format (``gwcnet.checkpoint``).
+``load_pretrained(name="gwcnet-gc-synthetic", impl="fused", map_location="cpu")``
+    the weights that ship with the package, with their model card (``gwcnet.pretrained``).
 ``predict``
     the inference helper of ``gwcnet.predict``, imported on first access so that importing
     ``gwcnet`` stays light (and works when that module is absent).
@@ -17,6 +19,7 @@ import types
 
 from .checkpoint import CheckpointError, load_model, read_checkpoint, save_model
 from .model import MODEL_NAMES, GwcNet, build_model
+from .pretrained import PretrainedError, WeightsNotShipped, load_pretrained
 
 __all__ = [
     "build_model",
@@ -24,6 +27,9 @@ __all__ = [
     "save_model",
     "read_checkpoint",
     "CheckpointError",
+    "load_pretrained",
+    "PretrainedError",
+    "WeightsNotShipped",
     "GwcNet",
     "MODEL_NAMES",
     "predict",

@@ -32,6 +32,7 @@ from .io import read_disparity, read_image, write_kitti_disparity, write_pfm
 from .metrics import MetricAverager, valid_mask
 from .model import DEFAULT_MAXDISP, MODEL_NAMES, SIZE_MULTIPLE, build_model
 from .ops import IMPLS
+from .pretrained import DEFAULT_PRETRAINED, WeightsNotShipped, load_pretrained
 from .transforms import normalize
 from .visualize import write_disparity_image, write_error_image
 
@@ -173,8 +174,12 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--model", choices=MODEL_NAMES, default=None,
                        help="network; default: the checkpoint's, or gwcnet-gc without one")
     group.add_argument("--loadckpt", metavar="PATH", default=None,
-                       help=f"checkpoint (authors' or gwcnet format); default ${WEIGHTS_ENV}; "
-                            "without either the weights are random (UNTRAINED)")
+                       help=f"checkpoint (authors' or gwcnet format); default ${WEIGHTS_ENV}, "
+                            f"else the pretrained weights {DEFAULT_PRETRAINED} that ship with "
+                            "gwcnet (random, UNTRAINED ones where none ship)")
+    group.add_argument("--untrained", action="store_true",
+                       help="random weights (seeded) instead of any checkpoint: for tests and "
+                            "timing")
     group.add_argument("--maxdisp", type=int, default=None,
                        help="disparity range of the network, a multiple of 16 (default: the "
                             f"checkpoint's, else {DEFAULT_MAXDISP})")
@@ -192,25 +197,48 @@ class LoadedModel:
 
     model: nn.Module
     device: torch.device
-    weights: str  # checkpoint path, or "UNTRAINED (random initialisation)"
+    weights: str  # checkpoint path, "pretrained NAME", or "UNTRAINED (random initialisation)"
     trained: bool
 
 
 def _warn_untrained(name: str) -> None:
     bar = "!" * 78
-    print(f"{bar}\nWARNING: no checkpoint (--loadckpt or ${WEIGHTS_ENV}): {name} runs with "
-          f"UNTRAINED random weights.\n         Its disparities and every metric below are "
-          f"meaningless.\n{bar}", file=sys.stderr, flush=True)
+    print(f"{bar}\nWARNING: no trained weights: {name} runs with UNTRAINED random weights.\n"
+          f"         Its disparities and every metric below are meaningless.\n{bar}",
+          file=sys.stderr, flush=True)
 
 
 def model_from_args(args: argparse.Namespace) -> LoadedModel:
-    """Load ``--loadckpt`` (or ``$GWCNET_WEIGHTS``), else build an untrained model (warning
-    loudly on stderr), on ``--device``, in eval mode."""
+    """The model of the command line, on ``--device``, in eval mode.
+
+    Weights, first found: ``--loadckpt``, ``$GWCNET_WEIGHTS``, the pretrained
+    :data:`~gwcnet.pretrained.DEFAULT_PRETRAINED` that ships with gwcnet (said on stderr);
+    random ones with ``--untrained``, or where no pretrained weights ship (warning loudly on
+    stderr either way).
+    """
     if args.device is not None:
         device = torch.device(args.device)
     else:
         device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    path = args.loadckpt or os.environ.get(WEIGHTS_ENV) or None
+    untrained = getattr(args, "untrained", False)
+    if untrained and args.loadckpt:
+        raise SystemExit("error: --untrained and --loadckpt exclude each other")
+    path = None if untrained else args.loadckpt or os.environ.get(WEIGHTS_ENV) or None
+    if path is None and not untrained:
+        try:
+            model = load_pretrained(DEFAULT_PRETRAINED, impl=args.impl, map_location=device,
+                                    maxdisp=args.maxdisp)
+        except WeightsNotShipped as exc:
+            print(f"gwcnet: warning: no --loadckpt and no pretrained weights: {exc}. Falling "
+                  f"back to random weights.", file=sys.stderr, flush=True)
+        else:
+            if args.model is not None and args.model != model.name:
+                raise SystemExit(f"error: --model {args.model} but the pretrained weights "
+                                 f"{DEFAULT_PRETRAINED} are a {model.name}; pass --loadckpt, "
+                                 f"or --untrained for random weights")
+            print(f"gwcnet: no --loadckpt: using the pretrained weights {DEFAULT_PRETRAINED} "
+                  f"({model.name}, maxdisp {model.maxdisp})", file=sys.stderr, flush=True)
+            return LoadedModel(model, device, f"pretrained {DEFAULT_PRETRAINED}", True)
     if path is None:
         name = args.model or "gwcnet-gc"
         _warn_untrained(name)

@@ -40,6 +40,14 @@ def test_sdist_has_the_python_packages(sdist_members):
         assert files and all(f in sdist_members for f in files), pkg
 
 
+def test_sdist_has_the_pretrained_registry(sdist_members):
+    weights = ROOT / "gwcnet" / "weights"
+    files = [p.relative_to(ROOT).as_posix() for p in weights.iterdir()
+             if p.name == "registry.json" or p.name.endswith(".fp16.ckpt")]
+    assert "gwcnet/weights/registry.json" in files
+    assert all(f in sdist_members for f in files), files
+
+
 def test_one_version():
     """gwc_ops.__version__ is pyproject.toml's (CMakeLists.txt reads it from there)."""
     import re

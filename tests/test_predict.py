@@ -303,7 +303,8 @@ def test_cli_without_checkpoint_warns_untrained(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("GWCNET_WEIGHTS", raising=False)
     left, right, _ = _write_pair(tmp_path / "d", "a", h=16, w=16, disparity=2)
     rc = cli.main(["predict", "--left", str(left), "--right", str(right), "--maxdisp", "16",
-                   "--model", "gwcnet-g", "--impl", "reference", "--out", str(tmp_path / "o")])
+                   "--model", "gwcnet-g", "--impl", "reference", "--untrained",
+                   "--out", str(tmp_path / "o")])
     assert rc == 0
     captured = capsys.readouterr()
     assert "UNTRAINED" in captured.err and "meaningless" in captured.err
@@ -359,7 +360,7 @@ def test_demo_tiny(tmp_path, tiny_ckpt, capsys):
 def test_demo_untrained_says_so(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("GWCNET_WEIGHTS", raising=False)
     rc = cli.main(["demo", "--scale", "0.125", "--maxdisp", "16", "--model", "gwcnet-g",
-                   "--impl", "reference", "--out", str(tmp_path / "demo")])
+                   "--impl", "reference", "--untrained", "--out", str(tmp_path / "demo")])
     assert rc == 0
     captured = capsys.readouterr()
     assert "UNTRAINED" in captured.out and "MEANINGLESS" in captured.out

@@ -1,0 +1,196 @@
+"""Turn a checkpoint of ``gwcnet train`` into the pretrained weights that ship with gwcnet.
+
+When to use it: once a training run has produced weights that should ship (the default ones
+that ``gwcnet demo``/``predict``/``evaluate`` and :func:`gwcnet.load_pretrained` use without
+``--loadckpt``), to replace the shipped ones, or to register another name.  Not needed to use
+a checkpoint of your own: ``--loadckpt`` and :func:`gwcnet.load_model` read it directly.
+
+It writes ``NAME.fp16.ckpt`` beside the registry (default ``gwcnet/weights/``): the weights in
+float16 (14 MB for GwcNet-gc), in the project's checkpoint format, without the optimizer and
+other training state; it refuses a file over 16 MiB, or a weight that float16 cannot hold.  It
+then reloads that file as :func:`gwcnet.load_pretrained` will, scores it on the Motorcycle pair
+(full size; OpenCV SGBM beside it where installed) and writes the registry entry: file, SHA-256,
+size and the model card (training data, recipe, the command, steps, GPU and its time, scores).
+Commit the two files.
+
+    python tools/export_weights.py runs/gc/checkpoint_latest.ckpt \\
+        --summary runs/gc/summary.json --motorcycle-log runs/gc/motorcycle.jsonl
+
+``--summary`` (the run's summary.json) gives the GPU, the training wall time and the synthetic
+validation scores; ``--gpu-time-s`` overrides the time (e.g. the total of several resumed
+runs); ``--command`` records the command line when it differs from the one rebuilt from the
+checkpoint's options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from gwcnet import baselines  # noqa: E402
+from gwcnet.checkpoint import read_checkpoint, save_model  # noqa: E402
+from gwcnet.demo import load_motorcycle, predict_motorcycle  # noqa: E402
+from gwcnet.model import build_model, resolve_variant  # noqa: E402
+from gwcnet.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH, load_pretrained,  # noqa: E402
+                               read_registry, sha256_of)
+from gwcnet.synthetic import NATURAL_IMAGES  # noqa: E402
+
+MAX_BYTES = 16 * 2 ** 20
+FP16_MAX = 65504.0
+# The training options that define the recipe (the rest are logging and bookkeeping).
+RECIPE_KEYS = ("dataset", "model", "maxdisp", "crop", "batch_size", "accum_steps", "lr",
+               "lrepochs", "epochs", "max_steps", "synthetic_size", "amp", "color_jitter",
+               "asymmetric", "eraser", "scale", "seed", "impl", "base_channels", "num_groups",
+               "concat_channels", "sync_bn", "loadckpt", "trainlist")
+
+
+def rebuild_command(args: dict) -> str:
+    """A ``gwcnet train`` command line equivalent to a checkpoint's recorded options."""
+    parts = ["gwcnet", "train", "--logdir", str(args.get("logdir", "LOGDIR"))]
+    for key in RECIPE_KEYS + ("datapath", "workers"):
+        if key not in args or args[key] in (None, False):
+            continue
+        value = args[key]
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, (list, tuple)):
+            parts += [flag, ",".join(str(v) for v in value)]
+        else:
+            parts += [flag, str(value)]
+    return " ".join(parts)
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+    except OSError:
+        return None
+    return out.stdout.strip() or None
+
+
+def motorcycle_scores(model, device: torch.device) -> dict:
+    left, right, gt = load_motorcycle()
+    disp, seconds = predict_motorcycle(model.to(device), 1.0, None, (left, right))
+    scores = {"pair": "skimage.data.stereo_motorcycle(), full size 741x500, pixels with finite "
+                      "ground truth", "maxdisp": model.maxdisp, "amp": "none",
+              "gwcnet": baselines.scores(disp, gt)}
+    if baselines.opencv_available():
+        scores["opencv_sgbm"] = baselines.scores(baselines.sgbm(left, right), gt)
+    return scores
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("checkpoint", type=Path, help="a checkpoint of gwcnet train (project format)")
+    p.add_argument("--name", default=DEFAULT_PRETRAINED, help="registry name (default %(default)s)")
+    p.add_argument("--registry", type=Path, default=REGISTRY_PATH,
+                   help="registry file; the weights go beside it (default: the package's)")
+    p.add_argument("--description", default=None,
+                   help="one-sentence description (default: keep the entry's)")
+    p.add_argument("--summary", type=Path, default=None, help="the run's summary.json")
+    p.add_argument("--motorcycle-log", type=Path, default=None,
+                   help="the run's bench/eval_motorcycle.py log (the curve goes in the card)")
+    p.add_argument("--gpu-time-s", type=float, default=None,
+                   help="GPU time of the training in seconds (default: summary's wall time)")
+    p.add_argument("--command", default=None, help="the training command, if not the rebuilt one")
+    p.add_argument("--device", default="cpu", help="where to score the export (default cpu)")
+    p.add_argument("--impl", default="fused", choices=("fused", "reference"),
+                   help="operators to score with (default %(default)s)")
+    p.add_argument("--no-eval", action="store_true", help="skip the Motorcycle scores")
+    a = p.parse_args(argv)
+
+    ckpt = read_checkpoint(a.checkpoint, map_location="cpu")
+    if ckpt.source_format != "gwcnet":
+        p.error(f"{a.checkpoint} is an authors' checkpoint; export a gwcnet-format one (gwcnet "
+                f"train writes them)")
+    registry = read_registry(a.registry)
+    # Check the weights fit the model they claim, and fit float16, before writing anything.
+    variant = resolve_variant(ckpt.name, **ckpt.variant)
+    model = build_model(ckpt.name, ckpt.maxdisp, "reference", **variant)
+    model.load_state_dict(ckpt.state_dict, strict=True)
+    for key, value in ckpt.state_dict.items():
+        if value.is_floating_point():
+            if not bool(torch.isfinite(value).all()):
+                p.error(f"{a.checkpoint}: {key} holds non-finite values")
+            if float(value.abs().max()) > FP16_MAX:
+                p.error(f"{a.checkpoint}: {key} reaches {float(value.abs().max()):g}, beyond "
+                        f"float16 ({FP16_MAX:g})")
+    model.half()
+    # What users will get: the float16 values in a float32 model.
+    expected = build_model(ckpt.name, ckpt.maxdisp, a.impl, **variant)
+    expected.load_state_dict(model.state_dict(), strict=True)
+    expected.eval()
+
+    args = ckpt.extra.get("args", {})
+    summary = json.loads(a.summary.read_text()) if a.summary else {}
+    curve = ([json.loads(line) for line in a.motorcycle_log.read_text().splitlines()
+              if line.strip()] if a.motorcycle_log else [])
+    dataset = args.get("dataset", "unknown")
+    metrics = {"synthetic_validation": summary.get("validation")}
+    if not a.no_eval:
+        metrics["motorcycle"] = motorcycle_scores(expected, torch.device(a.device))
+        m = metrics["motorcycle"]["gwcnet"]
+        print(f"Motorcycle (float16 weights): EPE {m['epe']:.3f} px  bad-2.0 "
+              f"{100 * m['bad2']:.2f}%")
+    card = {
+        "model": ckpt.name, "maxdisp": ckpt.maxdisp, "variant": ckpt.variant,
+        "parameters": sum(t.numel() for t in model.parameters()),
+        "stored_dtype": "float16", "loaded_dtype": "float32",
+        "data": (f"gwcnet.synthetic procedural pairs rendered on the fly at the crop size "
+                 f"(disparities up to 0.75 x maxdisp), textures from scikit-image's photographs "
+                 f"{', '.join(NATURAL_IMAGES)}; no real stereo data" if dataset == "synthetic"
+                 else f"{dataset} ({args.get('trainlist') or 'default list'})"),
+        "recipe": {k: args[k] for k in RECIPE_KEYS if k in args},
+        "command": a.command or rebuild_command(args),
+        "steps": ckpt.step, "epochs": ckpt.extra.get("epoch"),
+        "gpu": summary.get("device"),
+        "gpu_time_s": a.gpu_time_s if a.gpu_time_s is not None else summary.get("wall_time_s"),
+        "metrics": metrics,
+        "motorcycle_during_training": [{"step": r["step"], "epe": r["epe"], "bad2": r["bad2"]}
+                                       for r in curve],
+        "source_checkpoint": {"file": a.checkpoint.name, "sha256": sha256_of(a.checkpoint)},
+        "gwcnet_commit": git_commit(),
+        "exported": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+    out = a.registry.parent / f"{a.name}.fp16.ckpt"
+    save_model(model, out, step=ckpt.step,
+               extra={"kind": "gwcnet-pretrained", "name": a.name, "card": card})
+    size = out.stat().st_size
+    if size > MAX_BYTES:
+        out.unlink()
+        p.error(f"the float16 weights take {size} bytes, over the {MAX_BYTES} allowed for "
+                f"package data")
+    entry = dict(registry["models"].get(a.name, {}))
+    entry.update({"description": a.description or entry.get("description", ""),
+                  "file": out.name, "sha256": sha256_of(out), "bytes": size, "card": card})
+    registry["models"][a.name] = entry
+    tmp = a.registry.with_name(f".{a.registry.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(registry, indent=2) + "\n")
+    os.replace(tmp, a.registry)
+
+    # Reload as users will: the same float32 values as the model just scored.
+    shipped = load_pretrained(a.name, impl="reference", map_location="cpu", registry=a.registry)
+    for (key, x), y in zip(shipped.state_dict().items(), expected.state_dict().values()):
+        if x.dtype != y.dtype or not torch.equal(x, y):
+            raise SystemExit(f"export_weights: {out} reloads {key} differently ({x.dtype} vs "
+                             f"{y.dtype}); not shipping it")
+    print(f"wrote {out} ({size / 2 ** 20:.1f} MiB, sha256 {entry['sha256'][:16]}...) and the "
+          f"entry {a.name!r} of {a.registry}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
