@@ -25,8 +25,9 @@ same identity also holds between the *pixel grids* of the two images, bit for bi
 Textures.  A layer's texture is the bilinear interpolation of a lattice of texels, one per
 integer left-view point, so it is continuous everywhere and the left view reads texels as they
 are.  Texel values are one of: a photograph among those scikit-image ships
-(:data:`NATURAL_IMAGES`, never its stereo pair) at a random scale, orientation, crop and colour
-transform, with a mirrored continuation beyond its border; smooth multi-octave value noise; or
+(:data:`NATURAL_IMAGES`, never its stereo pair; read from its data folder, or from
+``$GWCNET_TEXTURES``) at a random scale, orientation, crop and colour transform, with a
+mirrored continuation beyond its border; smooth multi-octave value noise; or
 an almost uniform colour with a gentle shading ramp (textureless surfaces).  A periodic pattern
 (stripes, square waves or a checkerboard: repetitive texture) may be laid over any of them.
 
@@ -41,21 +42,32 @@ takes about 40 ms on one CPU core (``bench/bench_synthetic.py``).
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-__all__ = ["NATURAL_IMAGES", "SyntheticConfig", "SyntheticPair", "SyntheticScene",
-           "render_pair"]
+__all__ = ["NATURAL_IMAGES", "TEXTURES_ENV", "SyntheticConfig", "SyntheticPair",
+           "SyntheticScene", "natural_image_files", "render_pair"]
 
-# Photographs (and micrographs, scans, an astronomical image) that ship with scikit-image and
-# load without a download.  Its stereo pair, stereo_motorcycle, is the demo's test pair and is
-# deliberately absent.
-NATURAL_IMAGES = ("astronaut", "brick", "camera", "cell", "chelsea", "clock", "coffee", "coins",
-                  "grass", "gravel", "hubble_deep_field", "immunohistochemistry", "moon", "page",
-                  "retina", "rocket", "text")
+# Photographs (and micrographs, scans, an astronomical image) that ship with scikit-image, by
+# the name of their loader in skimage.data and their file in its data folder.  Its stereo pair,
+# stereo_motorcycle, is the demo's test pair and is deliberately absent.
+_NATURAL_FILES = {
+    "astronaut": "astronaut.png", "brick": "brick.png", "camera": "camera.png",
+    "cell": "cell.png", "chelsea": "chelsea.png", "clock": "clock_motion.png",
+    "coffee": "coffee.png", "coins": "coins.png", "grass": "grass.png", "gravel": "gravel.png",
+    "hubble_deep_field": "hubble_deep_field.jpg", "immunohistochemistry": "ihc.png",
+    "moon": "moon.png", "page": "page.png", "retina": "retina.jpg", "rocket": "rocket.jpg",
+    "text": "text.png",
+}
+NATURAL_IMAGES = tuple(_NATURAL_FILES)
+# A folder holding those files (by their file names), read instead of scikit-image's.
+TEXTURES_ENV = "GWCNET_TEXTURES"
 # Longest side of a pool image at its finest level, and the number of 2x coarser levels kept.
 _POOL_MAX_SIDE = 768
 _POOL_LEVELS = 3
@@ -158,24 +170,43 @@ def _box_down(image: np.ndarray) -> np.ndarray:
     return 0.25 * (im[0::2, 0::2] + im[1::2, 0::2] + im[0::2, 1::2] + im[1::2, 1::2])
 
 
+def natural_image_files() -> list[Path]:
+    """The files of :data:`NATURAL_IMAGES`: in ``$GWCNET_TEXTURES`` if set, else in
+    scikit-image's data folder (found without importing scikit-image)."""
+    folder = os.environ.get(TEXTURES_ENV)
+    if folder:
+        root = Path(folder)
+    else:
+        spec = importlib.util.find_spec("skimage")
+        if spec is None or spec.origin is None:
+            raise RuntimeError(f"synthetic textures: scikit-image is not installed; install it, "
+                               f"or set ${TEXTURES_ENV} to a folder holding "
+                               f"{', '.join(_NATURAL_FILES.values())}, or render without "
+                               f"photographs (SyntheticConfig(natural_prob=0))")
+        root = Path(spec.origin).parent / "data"
+    return [root / f for f in _NATURAL_FILES.values()]
+
+
 def _natural_pool() -> list:
     """``[levels]`` per entry of :data:`NATURAL_IMAGES`: float32 ``[h, w, 1 or 3]`` images in
     ``[0, 1]``, finest first, each level half the previous.  Loaded once per process."""
     global _POOL
     if _POOL is None:
-        from skimage import data as skdata
+        from PIL import Image
 
         pool = []
-        for name in NATURAL_IMAGES:
+        for path in natural_image_files():
             try:
-                image = np.asarray(getattr(skdata, name)())
-            except Exception as exc:  # an older or stripped scikit-image: say which image
+                with Image.open(path) as im:
+                    image = np.asarray(im.convert("L" if im.mode in ("L", "I;16", "1")
+                                                  else "RGB"))
+            except OSError as exc:  # absent or unreadable: say which file
                 raise RuntimeError(
-                    f"synthetic textures: scikit-image's {name!r} image could not be loaded "
-                    f"({type(exc).__name__}: {exc}); set SyntheticConfig(natural_prob=0) to "
-                    f"render without photographs") from exc
-            image = image.astype(np.float32) / (255.0 if image.dtype == np.uint8 else 1.0)
-            image = image[..., None] if image.ndim == 2 else image[..., :3]
+                    f"synthetic textures: cannot read {path} ({exc}); reinstall scikit-image, "
+                    f"set ${TEXTURES_ENV} to a folder holding these files, or render without "
+                    f"photographs (SyntheticConfig(natural_prob=0))") from exc
+            image = image.astype(np.float32) / 255.0
+            image = image[..., None] if image.ndim == 2 else image
             while max(image.shape[:2]) > _POOL_MAX_SIDE:
                 image = _box_down(image)
             levels = [np.ascontiguousarray(image)]
@@ -803,6 +834,29 @@ def _winner_box(ids: np.ndarray, win: Optional[Window], i: int
 
 # --------------------------------------------------------------------------------- the camera
 
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian blur of float32 ``[H, W, 3]`` (5 taps, edges replicated)."""
+    taps = np.exp(-0.5 * (np.arange(-2, 3) / sigma) ** 2)
+    taps = (taps / taps.sum()).astype(np.float32)
+    for axis in (0, 1):
+        n = image.shape[axis]
+        pad = [(0, 0)] * 3
+        pad[axis] = (2, 2)
+        padded = np.pad(image, pad, mode="edge")
+
+        def shifted(k: int) -> np.ndarray:
+            index = [slice(None)] * 3
+            index[axis] = slice(k, k + n)
+            return padded[tuple(index)]
+
+        image = shifted(2) * taps[2]
+        for near, far in ((1, 3), (0, 4)):
+            pair = shifted(near) + shifted(far)
+            pair *= taps[near]
+            image += pair
+    return image
+
+
 # The sensor values the tone curve covers (noise and slightly over-exposed surfaces reach
 # beyond [0, 1]) and its number of entries: the nearest entry is within a twentieth of an 8-bit
 # step of the exact curve.
@@ -829,12 +883,7 @@ def _camera(rng: np.random.Generator, image: np.ndarray, shading: np.ndarray,
     image *= shading[..., None]
     sigma = rng.uniform(0.0, cfg.max_blur) if rng.random() < 0.7 else 0.0
     if sigma > 0.3:  # below, the outer taps of the kernel vanish: no blur
-        from scipy import ndimage  # a dependency of scikit-image; imported only when used
-
-        taps = np.exp(-0.5 * (np.arange(-2, 3) / sigma) ** 2)
-        taps /= taps.sum()
-        image = ndimage.correlate1d(image, taps, axis=0, mode="nearest")
-        image = ndimage.correlate1d(image, taps, axis=1, mode="nearest")
+        image = _blur(image, sigma)
     read, shot = rng.uniform(0.0, cfg.noise_std, size=2).astype(np.float32)
     # Shot noise grows with the signal (the green channel stands for it).
     std = read + shot * np.sqrt(np.clip(image[..., 1:2], 0.0, 1.0))

@@ -132,6 +132,35 @@ def test_natural_pool_has_no_stereo_pair_and_halving_levels():
             assert coarse.shape[0] == fine.shape[0] // 2 and coarse.dtype == np.float32
 
 
+def test_natural_images_are_read_from_the_files_or_the_texture_folder(tmp_path, monkeypatch):
+    skdata = pytest.importorskip("skimage.data")
+    monkeypatch.delenv(synthetic.TEXTURES_ENV, raising=False)
+    files = synthetic.natural_image_files()
+    assert [f.is_file() for f in files] == [True] * len(NATURAL_IMAGES)
+    pool = synthetic._natural_pool()
+    for name, levels in zip(NATURAL_IMAGES, pool):
+        original = np.asarray(getattr(skdata, name)())
+        if max(original.shape[:2]) <= 768:  # the larger ones are box-filtered down
+            np.testing.assert_array_equal(
+                np.round(levels[0] * 255).astype(np.uint8),
+                original[..., None] if original.ndim == 2 else original[..., :3])
+    # A folder of the same files gives the same pool.
+    for f in files:
+        (tmp_path / f.name).write_bytes(f.read_bytes())
+    monkeypatch.setenv(synthetic.TEXTURES_ENV, str(tmp_path))
+    monkeypatch.setattr(synthetic, "_POOL", None)
+    again = synthetic._natural_pool()
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(pool, again))
+    # A missing one is named.
+    (tmp_path / "brick.png").unlink()
+    monkeypatch.setattr(synthetic, "_POOL", None)
+    with pytest.raises(RuntimeError, match="brick.png"):
+        render_pair(0, SyntheticConfig(height=32, width=64, max_disp=8.0, natural_prob=1.0,
+                                     flat_prob=0.0))
+    # Without photographs, no file is needed.
+    render_pair(0, SyntheticConfig(height=32, width=64, max_disp=8.0, natural_prob=0.0))
+
+
 @pytest.mark.parametrize("kind,natural,flat", [("natural", 1.0, 0.0), ("flat", 0.0, 1.0),
                                                ("noise", 0.0, 0.0)])
 def test_texels_are_pointwise_and_in_range(kind, natural, flat):
