@@ -3,7 +3,7 @@
 ``skimage.data.stereo_motorcycle()`` gives the left and right views (uint8, 500x741, the
 benchmark's images downsampled 4x) and the ground-truth disparity at that resolution (float32,
 at most 60 px; unknown pixels are ``inf`` in recent scikit-image, NaN in its docstring: both
-count as unknown).
+count as unknown); :func:`load_motorcycle` reads the same files (:mod:`gwcnet.skimage_data`).
 
 Without ``--loadckpt`` the demo runs the pretrained weights that ship with gwcnet
 (:func:`gwcnet.load_pretrained`), or random ones, loudly flagged, where none ship.  The default
@@ -26,22 +26,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from PIL import Image
-from skimage.data import stereo_motorcycle
 
 from . import baselines
 from .metrics import disparity_metrics, valid_mask
 from .predict import add_model_arguments, format_metrics, model_from_args, predict, \
     write_prediction
+from .skimage_data import load_motorcycle
 from .visualize import write_disparity_image
 
 __all__ = ["load_motorcycle", "predict_motorcycle", "add_parser", "main"]
-
-
-def load_motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(left, right, disparity): uint8 ``[500, 741, 3]`` twice and float32 ``[500, 741]`` with
-    ``inf``/NaN where unknown, straight from scikit-image (whose data ship with it)."""
-    left, right, disparity = stereo_motorcycle()
-    return left, right, np.asarray(disparity, dtype=np.float32)
 
 
 def _resize(image: np.ndarray, scale: float) -> np.ndarray:

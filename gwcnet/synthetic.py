@@ -25,8 +25,7 @@ same identity also holds between the *pixel grids* of the two images, bit for bi
 Textures.  A layer's texture is the bilinear interpolation of a lattice of texels, one per
 integer left-view point, so it is continuous everywhere and the left view reads texels as they
 are.  Texel values are one of: a photograph among those scikit-image ships
-(:data:`NATURAL_IMAGES`, never its stereo pair; read from its data folder, or from
-``$GWCNET_TEXTURES``) at a random scale, orientation, crop and colour transform, with a
+(:data:`NATURAL_IMAGES`, never its stereo pair; read by :mod:`gwcnet.skimage_data`) at a random scale, orientation, crop and colour transform, with a
 mirrored continuation beyond its border; smooth multi-octave value noise; or
 an almost uniform colour with a gentle shading ramp (textureless surfaces).  A periodic pattern
 (stripes, square waves or a checkerboard: repetitive texture) may be laid over any of them.
@@ -42,32 +41,20 @@ takes about 40 ms on one CPU core (``bench/bench_synthetic.py``).
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-__all__ = ["NATURAL_IMAGES", "TEXTURES_ENV", "SyntheticConfig", "SyntheticPair",
-           "SyntheticScene", "natural_image_files", "render_pair"]
+from .skimage_data import NATURAL_FILES, read_image
 
-# Photographs (and micrographs, scans, an astronomical image) that ship with scikit-image, by
-# the name of their loader in skimage.data and their file in its data folder.  Its stereo pair,
-# stereo_motorcycle, is the demo's test pair and is deliberately absent.
-_NATURAL_FILES = {
-    "astronaut": "astronaut.png", "brick": "brick.png", "camera": "camera.png",
-    "cell": "cell.png", "chelsea": "chelsea.png", "clock": "clock_motion.png",
-    "coffee": "coffee.png", "coins": "coins.png", "grass": "grass.png", "gravel": "gravel.png",
-    "hubble_deep_field": "hubble_deep_field.jpg", "immunohistochemistry": "ihc.png",
-    "moon": "moon.png", "page": "page.png", "retina": "retina.jpg", "rocket": "rocket.jpg",
-    "text": "text.png",
-}
-NATURAL_IMAGES = tuple(_NATURAL_FILES)
-# A folder holding those files (by their file names), read instead of scikit-image's.
-TEXTURES_ENV = "GWCNET_TEXTURES"
+__all__ = ["NATURAL_IMAGES", "SyntheticConfig", "SyntheticPair", "SyntheticScene",
+           "render_pair"]
+
+# Photographs (and micrographs, scans, an astronomical image) that ship with scikit-image;
+# its stereo pair, the demo's test pair, is deliberately absent.
+NATURAL_IMAGES = tuple(NATURAL_FILES)
 # Longest side of a pool image at its finest level, and the number of 2x coarser levels kept.
 _POOL_MAX_SIDE = 768
 _POOL_LEVELS = 3
@@ -170,41 +157,19 @@ def _box_down(image: np.ndarray) -> np.ndarray:
     return 0.25 * (im[0::2, 0::2] + im[1::2, 0::2] + im[0::2, 1::2] + im[1::2, 1::2])
 
 
-def natural_image_files() -> list[Path]:
-    """The files of :data:`NATURAL_IMAGES`: in ``$GWCNET_TEXTURES`` if set, else in
-    scikit-image's data folder (found without importing scikit-image)."""
-    folder = os.environ.get(TEXTURES_ENV)
-    if folder:
-        root = Path(folder)
-    else:
-        spec = importlib.util.find_spec("skimage")
-        if spec is None or spec.origin is None:
-            raise RuntimeError(f"synthetic textures: scikit-image is not installed; install it, "
-                               f"or set ${TEXTURES_ENV} to a folder holding "
-                               f"{', '.join(_NATURAL_FILES.values())}, or render without "
-                               f"photographs (SyntheticConfig(natural_prob=0))")
-        root = Path(spec.origin).parent / "data"
-    return [root / f for f in _NATURAL_FILES.values()]
-
-
 def _natural_pool() -> list:
     """``[levels]`` per entry of :data:`NATURAL_IMAGES`: float32 ``[h, w, 1 or 3]`` images in
     ``[0, 1]``, finest first, each level half the previous.  Loaded once per process."""
     global _POOL
     if _POOL is None:
-        from PIL import Image
-
         pool = []
-        for path in natural_image_files():
+        for name, file in NATURAL_FILES.items():
             try:
-                with Image.open(path) as im:
-                    image = np.asarray(im.convert("L" if im.mode in ("L", "I;16", "1")
-                                                  else "RGB"))
-            except OSError as exc:  # absent or unreadable: say which file
+                image = read_image(file)
+            except (OSError, ValueError) as exc:  # absent or unreadable: say which file
                 raise RuntimeError(
-                    f"synthetic textures: cannot read {path} ({exc}); reinstall scikit-image, "
-                    f"set ${TEXTURES_ENV} to a folder holding these files, or render without "
-                    f"photographs (SyntheticConfig(natural_prob=0))") from exc
+                    f"synthetic textures: cannot read scikit-image's {name!r} image ({exc}); "
+                    f"or render without photographs: SyntheticConfig(natural_prob=0)") from exc
             image = image.astype(np.float32) / 255.0
             image = image[..., None] if image.ndim == 2 else image
             while max(image.shape[:2]) > _POOL_MAX_SIDE:

@@ -31,6 +31,17 @@ def test_fill_from_left_takes_the_nearest_valid_pixel_on_the_left():
         baselines.fill_from_left(disp, invalid[:, :3])
 
 
+def test_motorcycle_files_read_as_scikit_image_loads_them():
+    skdata = pytest.importorskip("skimage.data")
+    left, right, gt = load_motorcycle()
+    ref_left, ref_right, ref_gt = skdata.stereo_motorcycle()
+    np.testing.assert_array_equal(left, ref_left)
+    np.testing.assert_array_equal(right, ref_right)
+    np.testing.assert_array_equal(gt, ref_gt)
+    assert left.shape == (500, 741, 3) and gt.dtype == np.float32
+    assert 0.9 < np.isfinite(gt).mean() < 1.0
+
+
 def test_scores_count_only_finite_ground_truth():
     gt = np.array([[1.0, np.inf, 3.0], [np.nan, 5.0, 6.0]], np.float32)
     pred = np.array([[1.5, 100.0, 6.0], [100.0, 5.0, 6.0]], np.float32)

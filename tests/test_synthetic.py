@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from gwcnet import synthetic
+from gwcnet import skimage_data, synthetic
 from gwcnet.synthetic import (NATURAL_IMAGES, SyntheticConfig, SyntheticScene, _camera, _Texture,
                               render_pair)
 
@@ -132,33 +132,43 @@ def test_natural_pool_has_no_stereo_pair_and_halving_levels():
             assert coarse.shape[0] == fine.shape[0] // 2 and coarse.dtype == np.float32
 
 
-def test_natural_images_are_read_from_the_files_or_the_texture_folder(tmp_path, monkeypatch):
+def test_natural_images_are_read_from_the_files_or_a_copied_folder(tmp_path, monkeypatch):
     skdata = pytest.importorskip("skimage.data")
-    monkeypatch.delenv(synthetic.TEXTURES_ENV, raising=False)
-    files = synthetic.natural_image_files()
-    assert [f.is_file() for f in files] == [True] * len(NATURAL_IMAGES)
+    monkeypatch.delenv(skimage_data.DATA_ENV, raising=False)
     pool = synthetic._natural_pool()
     for name, levels in zip(NATURAL_IMAGES, pool):
         original = np.asarray(getattr(skdata, name)())
+        assert original.dtype == np.uint8
         if max(original.shape[:2]) <= 768:  # the larger ones are box-filtered down
             np.testing.assert_array_equal(
                 np.round(levels[0] * 255).astype(np.uint8),
                 original[..., None] if original.ndim == 2 else original[..., :3])
-    # A folder of the same files gives the same pool.
-    for f in files:
-        (tmp_path / f.name).write_bytes(f.read_bytes())
-    monkeypatch.setenv(synthetic.TEXTURES_ENV, str(tmp_path))
+    # `python -m gwcnet.skimage_data DIR` copies them (and the Motorcycle pair); the same pool.
+    assert skimage_data.main([str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [*skimage_data.NATURAL_FILES.values(), *skimage_data.MOTORCYCLE_FILES])
+    monkeypatch.setenv(skimage_data.DATA_ENV, str(tmp_path))
     monkeypatch.setattr(synthetic, "_POOL", None)
     again = synthetic._natural_pool()
     assert all(np.array_equal(a[0], b[0]) for a, b in zip(pool, again))
-    # A missing one is named.
+    # A missing one is named, with the way out.
     (tmp_path / "brick.png").unlink()
     monkeypatch.setattr(synthetic, "_POOL", None)
-    with pytest.raises(RuntimeError, match="brick.png"):
-        render_pair(0, SyntheticConfig(height=32, width=64, max_disp=8.0, natural_prob=1.0,
-                                     flat_prob=0.0))
+    cfg = SyntheticConfig(height=32, width=64, max_disp=8.0, natural_prob=1.0, flat_prob=0.0)
+    with pytest.raises(RuntimeError, match="'brick' image .*brick.png is missing.*natural_prob=0"):
+        render_pair(0, cfg)
     # Without photographs, no file is needed.
     render_pair(0, SyntheticConfig(height=32, width=64, max_disp=8.0, natural_prob=0.0))
+
+
+def test_data_folder_errors(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv(skimage_data.DATA_ENV, raising=False)
+    monkeypatch.setattr(skimage_data.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(FileNotFoundError, match="scikit-image is not installed and "
+                                                "\\$GWCNET_SKIMAGE_DATA is not set"):
+        skimage_data.data_dir()
+    assert skimage_data.main([str(tmp_path / "copy")]) == 2
+    assert "gwcnet.skimage_data: error: scikit-image is not installed" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("kind,natural,flat", [("natural", 1.0, 0.0), ("flat", 0.0, 1.0),
