@@ -5,7 +5,8 @@ disparity range ``gwcnet train`` uses for maxdisp 192) in this process, with num
 limited to one, and prints a table of CPU time per pair (median, mean, the fastest and
 slowest tenth) and the pairs per second one core sustains; the same goes to
 ``bench/results/synthetic_<host>.json``.  CPU time (``time.process_time``) rather than wall
-time, so that other processes on a shared machine inflate the numbers less.  The scikit-image
+time, so that other processes on a shared machine inflate the numbers less (the JSON records
+the load average).  The scikit-image
 photographs the textures use are loaded before timing starts (once per process, as in each
 data-loader worker).
 
@@ -111,7 +112,8 @@ def main() -> int:
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                             capture_output=True, text=True).stdout.strip()
     path.write_text(json.dumps({"processor": platform.processor() or platform.machine(),
-                                "cpus": os.cpu_count(), "numpy": np.__version__,
+                                "cpus": os.cpu_count(), "load_average": os.getloadavg(),
+                                "numpy": np.__version__,
                                 "python": platform.python_version(), "commit": commit,
                                 "pool_load_s": pool_s, "rows": rows}, indent=2) + "\n")
     print(f"wrote {path}")

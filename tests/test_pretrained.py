@@ -122,7 +122,7 @@ def test_export_writes_float16_file_and_registry_entry(tmp_path, exported):
     assert card["model"] == "gwcnet-gc" and card["maxdisp"] == 16 and card["steps"] == 123
     assert card["stored_dtype"] == "float16" and card["loaded_dtype"] == "float32"
     assert card["gpu"] == "NVIDIA H100 80GB HBM3" and card["gpu_time_s"] == 900.5
-    assert card["metrics"]["synthetic_validation"] == {"epe": 1.5}
+    assert card["metrics"]["validation_at_the_end_of_training"] == {"epe": 1.5}
     assert card["motorcycle_during_training"] == [{"step": 100, "epe": 4.0, "bad2": 0.3}]
     assert card["recipe"]["eraser"] == 0.5 and card["recipe"]["crop"] == "64x128"
     assert card["command"].startswith("gwcnet train --logdir runs/x --dataset synthetic")

@@ -8,16 +8,17 @@ a checkpoint of your own: ``--loadckpt`` and :func:`gwcnet.load_model` read it d
 It writes ``NAME.fp16.ckpt`` beside the registry (default ``gwcnet/weights/``): the weights in
 float16 (14 MB for GwcNet-gc), in the project's checkpoint format, without the optimizer and
 other training state; it refuses a file over 16 MiB, or a weight that float16 cannot hold.  It
-then reloads that file as :func:`gwcnet.load_pretrained` will, scores it on the Motorcycle pair
-(full size; OpenCV SGBM beside it where installed) and writes the registry entry: file, SHA-256,
-size and the model card (training data, recipe, the command, steps, GPU and its time, scores).
+scores the float16 weights as users will load them, on the Motorcycle pair (full size; OpenCV
+SGBM beside it where installed) and on the training run's synthetic validation scenes, writes
+the registry entry: file, SHA-256, size and the model card (training data, recipe, the command,
+steps, GPU and its time, scores), and checks that the file reloads to the model it scored.
 Commit the two files.
 
     python tools/export_weights.py runs/gc/checkpoint_latest.ckpt \\
         --summary runs/gc/summary.json --motorcycle-log runs/gc/motorcycle.jsonl
 
-``--summary`` (the run's summary.json) gives the GPU, the training wall time and the synthetic
-validation scores; ``--gpu-time-s`` overrides the time (e.g. the total of several resumed
+``--summary`` (the run's summary.json) gives the GPU, the training wall time and its final
+validation; ``--gpu-time-s`` overrides the time (e.g. the total of several resumed
 runs); ``--command`` records the command line when it differs from the one rebuilt from the
 checkpoint's options.
 """
@@ -38,12 +39,15 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 
 from gwcnet import baselines  # noqa: E402
+from gwcnet import data as gdata  # noqa: E402
 from gwcnet.checkpoint import read_checkpoint, save_model  # noqa: E402
 from gwcnet.demo import load_motorcycle, predict_motorcycle  # noqa: E402
+from gwcnet.evaluate import evaluate_dataset, synthetic_config  # noqa: E402
 from gwcnet.model import build_model, resolve_variant  # noqa: E402
 from gwcnet.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH, load_pretrained,  # noqa: E402
                                read_registry, sha256_of)
 from gwcnet.synthetic import NATURAL_IMAGES  # noqa: E402
+from gwcnet.transforms import eval_transform, parse_size  # noqa: E402
 
 MAX_BYTES = 16 * 2 ** 20
 FP16_MAX = 65504.0
@@ -91,6 +95,15 @@ def motorcycle_scores(model, device: torch.device) -> dict:
     return scores
 
 
+def synthetic_scores(model, device: torch.device, scenes: int, crop: str, seed: int) -> dict:
+    """The metrics of ``gwcnet train``'s validation set (same scenes, same seed) for ``model``."""
+    h, w = parse_size(crop, "crop")
+    dataset = gdata.SyntheticDataset(scenes, synthetic_config(h, w, model.maxdisp),
+                                     eval_transform("pad16"), seed, split="val")
+    report = evaluate_dataset(model.to(device), dataset, device=device, batch_size=4)
+    return {"scenes": scenes, "size": crop, "seed": seed, **report["metrics"]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoint", type=Path, help="a checkpoint of gwcnet train (project format)")
@@ -108,7 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu", help="where to score the export (default cpu)")
     p.add_argument("--impl", default="fused", choices=("fused", "reference"),
                    help="operators to score with (default %(default)s)")
-    p.add_argument("--no-eval", action="store_true", help="skip the Motorcycle scores")
+    p.add_argument("--no-eval", action="store_true",
+                   help="skip the Motorcycle and synthetic validation scores")
+    p.add_argument("--synthetic-samples", type=int, default=64,
+                   help="synthetic validation scenes to score (default %(default)s; 0: none)")
     a = p.parse_args(argv)
 
     ckpt = read_checkpoint(a.checkpoint, map_location="cpu")
@@ -138,12 +154,20 @@ def main(argv: list[str] | None = None) -> int:
     curve = ([json.loads(line) for line in a.motorcycle_log.read_text().splitlines()
               if line.strip()] if a.motorcycle_log else [])
     dataset = args.get("dataset", "unknown")
-    metrics = {"synthetic_validation": summary.get("validation")}
+    metrics = {"validation_at_the_end_of_training": summary.get("validation")}
     if not a.no_eval:
-        metrics["motorcycle"] = motorcycle_scores(expected, torch.device(a.device))
+        device = torch.device(a.device)
+        metrics["motorcycle"] = motorcycle_scores(expected, device)
         m = metrics["motorcycle"]["gwcnet"]
         print(f"Motorcycle (float16 weights): EPE {m['epe']:.3f} px  bad-2.0 "
               f"{100 * m['bad2']:.2f}%")
+        if a.synthetic_samples > 0:
+            metrics["synthetic_validation"] = synthetic_scores(
+                expected, device, a.synthetic_samples, args.get("crop", "256x512"),
+                args.get("seed", 1))
+            m = metrics["synthetic_validation"]
+            print(f"synthetic validation ({m['scenes']} scenes {m['size']}): EPE "
+                  f"{m['epe']:.3f} px  D1 {100 * m['d1']:.2f}%")
     card = {
         "model": ckpt.name, "maxdisp": ckpt.maxdisp, "variant": ckpt.variant,
         "parameters": sum(t.numel() for t in model.parameters()),
