@@ -25,18 +25,20 @@ same identity also holds between the *pixel grids* of the two images, bit for bi
 Textures.  A layer's texture is the bilinear interpolation of a lattice of texels, one per
 integer left-view point, so it is continuous everywhere and the left view reads texels as they
 are.  Texel values are one of: a photograph among those scikit-image ships
-(:data:`NATURAL_IMAGES`, never its stereo pair; read by :mod:`gwcnet.skimage_data`) at a random scale, orientation, crop and colour transform, with a
-mirrored continuation beyond its border; smooth multi-octave value noise; or
-an almost uniform colour with a gentle shading ramp (textureless surfaces).  A periodic pattern
-(stripes, square waves or a checkerboard: repetitive texture) may be laid over any of them.
+(:data:`NATURAL_IMAGES`, never its stereo pair; read by :mod:`gwcnet.skimage_data`) at a
+random scale, orientation, crop and colour transform, with a mirrored continuation beyond its
+border; smooth multi-octave value noise; or an almost uniform colour with a gentle shading
+ramp (textureless surfaces).  A periodic pattern (stripes, square waves or a checkerboard:
+repetitive texture) may be laid over any of them.
 
 Photometric differences are applied after rendering, independently for each view, as real
 stereo rigs differ: per-surface brightness that differs between the views (non-Lambertian
 surfaces), vignetting, lens blur, exposure (gain, offset, colour cast), sensor noise, gamma, and
 8-bit quantisation.  They leave the ground truth untouched.
 
-The same seed gives the same bytes (with the same numpy and scikit-image).  A 256x512 pair
-takes about 40 ms on one CPU core (``bench/bench_synthetic.py``).
+The same seed gives the same bytes (with the same numpy and scikit-image data files).  A
+256x512 pair takes about 50 ms of one busy CPU core (``bench/bench_synthetic.py``), twice as
+fast as the first, plainer version of this generator.
 """
 
 from __future__ import annotations
@@ -329,10 +331,10 @@ class _Texture:
         ox, oy = self.origin
         if self.kind == "natural":
             sx, sy = self.shift
-            grey = _resample(self.image, (ys - oy) / self.zoom + sy, (xs - ox) / self.zoom + sx,
-                             smooth=False, mirror=True)
+            source = _resample(self.image, (ys - oy) / self.zoom + sy,
+                               (xs - ox) / self.zoom + sx, smooth=False, mirror=True)
             offset, scale = self.colour
-            out = (grey * scale + offset if self.mix is None else grey @ self.mix + offset)
+            out = source * scale + offset if self.mix is None else source @ self.mix + offset
         elif self.kind == "flat":
             out = (self.base + self.ramp[0] * (xs - ox).astype(np.float32)[None, :, None]
                    + self.ramp[1] * (ys - oy).astype(np.float32)[:, None, None])
