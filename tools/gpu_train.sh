@@ -13,7 +13,7 @@
 # machine while it is still warm, continues.  On a fresh machine (runs/ gone), INIT=FILE (the
 # weights file an earlier call brought back, committed or carried) starts a new run from those
 # weights with a fresh optimizer: give it the rest of the schedule, e.g. LR=2.5e-4 LREPOCHS=4,6:2
-# STEPS=1400.  GPU_TIME_S (the total over calls) goes into the model card.
+# STEPS=1400.  The training time summed over the calls (or GPU_TIME_S) goes into the card.
 # Where the machine has no scikit-image, carry .skdata, made here with
 # `python -m gwcnet.skimage_data .skdata` (5 MiB; add /.skdata/ to .git/info/exclude).
 source "$(dirname "$0")/gpu_common.sh"
@@ -39,13 +39,17 @@ WATCH=$!
 # SIGTERM at the time limit: gwcnet train finishes its step, writes its checkpoint and exits 143.
 timeout -s TERM -k 60 "$TRAIN_S" python -m gwcnet train "${ARGS[@]}"
 echo "gwcnet train exited $? at $(date +%T)"
+# Each call's training time, summed over the calls of the run for the model card.
+python -c "import json; print(json.load(open('$RUN/summary.json'))['wall_time_s'])" \
+  >> "$RUN/train_seconds.txt"
+GPU_TIME_S=${GPU_TIME_S:-$(awk '{s += $1} END {print s}' "$RUN/train_seconds.txt")}
 # The watcher scores the last checkpoint, sees the new summary.json and stops.
 timeout "$(cap 60 120)" tail --pid=$WATCH -f /dev/null; kill $WATCH 2> /dev/null
 tail -n 3 "$OUT/eval_motorcycle.log"
 echo "=== export $(date +%T)"
 timeout "$(left 5)" python tools/export_weights.py "$RUN/checkpoint_latest.ckpt" --device cuda \
   --summary "$RUN/summary.json" --motorcycle-log "$RUN/motorcycle.jsonl" \
-  ${GPU_TIME_S:+--gpu-time-s "$GPU_TIME_S"}
+  --gpu-time-s "$GPU_TIME_S"
 cp gwcnet/weights/gwcnet-gc-synthetic.fp16.ckpt gwcnet/weights/registry.json "$OUT/" 2> /dev/null
 cp "$RUN"/{summary.json,motorcycle.jsonl,steps.csv,train.log} "$OUT/" 2> /dev/null
 ls -la "$OUT"
