@@ -301,9 +301,11 @@ class GwcNet(nn.Module):
         # With running statistics every sample is independent: one pass over both images is
         # the same computation with better device utilisation.
         gwc, concat = self.feature_extraction(torch.cat((left, right), dim=0))
-        gwc_l, gwc_r = gwc.chunk(2, dim=0)
-        concat_l, concat_r = (None, None) if concat is None else concat.chunk(2, dim=0)
-        return (gwc_l, concat_l), (gwc_r, concat_r)
+        # Sliced at the batch size, not chunk(2): the same views, but the split stays
+        # symbolic under torch.export, so a dynamic batch does not specialise to the example.
+        b = left.shape[0]
+        concat_l, concat_r = (None, None) if concat is None else (concat[:b], concat[b:])
+        return (gwc[:b], concat_l), (gwc[b:], concat_r)
 
     def forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
         """left, right: [B, 3, H, W] -> list of [B, H, W] disparities (see the class doc)."""
