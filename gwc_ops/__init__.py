@@ -15,7 +15,8 @@ Public API (all differentiable with respect to every tensor argument):
     [B, 1, D', H', W'] -> [B, H, W]: trilinear upsampling to (max_disp, H, W), softmax and
     soft-argmin without storing the upsampled volume.
 
-``gwc_ops.reference`` holds the same formulas in plain PyTorch.
+``gwc_ops.reference`` holds the same formulas in plain PyTorch; ``gwc_ops.onnx`` their
+translations to standard ONNX operators, for ``torch.onnx.export(..., dynamo=True)``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from torch import Tensor
 
 from . import _C  # noqa: F401  (loads the compiled library, which registers torch.ops.gwc_ops)
 from . import _meta  # noqa: F401  (fake kernels for torch.compile / opcheck)
+from . import onnx  # light: onnx / onnxscript are imported by onnx.translation_table() only
 from . import reference
 from ._build_info import build_info
 
@@ -37,6 +39,7 @@ __all__ = [
     "soft_argmin",
     "upsample_soft_argmin",
     "build_info",
+    "onnx",
     "reference",
 ]
 __version__ = "0.1.0"
@@ -136,3 +139,4 @@ def upsample_soft_argmin(
     if return_entropy:
         return torch.ops.gwc_ops.upsample_soft_argmin_entropy(cost, max_disp, size)
     return torch.ops.gwc_ops.upsample_soft_argmin(cost, max_disp, size)
+
