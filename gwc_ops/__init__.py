@@ -135,8 +135,41 @@ def upsample_soft_argmin(
     Returns:
         [B, H, W] disparity ``sum_k k * p_k`` in the cost's dtype, or (disparity, entropy).
     """
+    if torch.jit.is_tracing():
+        return _traced_upsample_soft_argmin(cost, max_disp, size, return_entropy)
     size = list(size)
     if return_entropy:
         return torch.ops.gwc_ops.upsample_soft_argmin_entropy(cost, max_disp, size)
     return torch.ops.gwc_ops.upsample_soft_argmin(cost, max_disp, size)
 
+
+_SCRIPTED_HEADS: dict = {}
+
+
+def _traced_upsample_soft_argmin(cost: Tensor, max_disp: int, size: Sequence, return_entropy: bool):
+    """upsample_soft_argmin under torch.jit.trace, with the output size kept dynamic.
+
+    The tracer cannot record a ``SymInt[]`` argument whose elements are traced sizes (it
+    stops on an internal assert), and turning them into Python ints would freeze the image
+    size into the trace.  A scripted function that receives the sizes as tensors and converts
+    them itself is recorded as a call instead, so the traced module follows the size of its
+    input.  Scripted on first use: importing gwc_ops compiles nothing.
+    """
+    if return_entropy not in _SCRIPTED_HEADS:
+        if return_entropy:
+
+            def head(cost: Tensor, max_disp: int, height: Tensor, width: Tensor):
+                return torch.ops.gwc_ops.upsample_soft_argmin_entropy(
+                    cost, max_disp, [int(height), int(width)]
+                )
+
+        else:
+
+            def head(cost: Tensor, max_disp: int, height: Tensor, width: Tensor):
+                return torch.ops.gwc_ops.upsample_soft_argmin(
+                    cost, max_disp, [int(height), int(width)]
+                )
+
+        _SCRIPTED_HEADS[return_entropy] = torch.jit.script(head)
+    height, width = (torch.as_tensor(s) for s in size)
+    return _SCRIPTED_HEADS[return_entropy](cost, max_disp, height, width)
