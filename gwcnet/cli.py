@@ -25,6 +25,7 @@ COMMANDS = {
     "train": ("gwcnet.train", "train GwcNet"),
     "evaluate": ("gwcnet.evaluate", "evaluate a checkpoint on a data set"),
     "make-lists": ("gwcnet.data", "write the file lists of a data set"),
+    "export": ("gwcnet.export", "export for deployment: ONNX, torch.export .pt2, AOTInductor"),
 }
 
 
