@@ -413,7 +413,12 @@ def main(args: argparse.Namespace) -> int:
     if args.format == "onnx" and args.amp != "none":
         raise ValueError("--amp bf16 applies to pt2 / aoti; an ONNX file is float32")
     if args.device is not None:
-        device = torch.device(args.device)
+        try:
+            device = torch.device(args.device)
+        except RuntimeError as exc:
+            raise ValueError(f"--device {args.device!r} is not a torch device: {exc}") from None
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"--device {args.device} but CUDA is not available here")
     else:
         cuda = args.format == "aoti" and torch.cuda.is_available()
         device = torch.device("cuda" if cuda else "cpu")

@@ -451,6 +451,7 @@ def test_cli_export_errors(tmp_path, capsys, monkeypatch):
         (["--untrained", "--out", str(existing)], "exists; pass --force"),
         (["--untrained", "--height", "64"], "give both --height and --width"),
         (["--loadckpt", str(tmp_path / "none.ckpt")], "none.ckpt"),
+        (["--untrained", "--device", "gpu0"], "is not a torch device"),
     ]
     for extra, message in cases:
         argv = ["export", "--format", "pt2", *extra]
