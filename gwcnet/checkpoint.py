@@ -10,14 +10,24 @@ Two formats are read:
 
       {"format": "gwcnet", "format_version": 1, "name": str, "maxdisp": int,
        "variant": {"base_channels": int, "num_groups": int, "concat_channels": int},
-       "step": int | None, "state_dict": {key: Tensor}, "extra": dict}
+       "step": int | None, "state_dict": {key: Tensor}, "extra": dict, "sha256": str}
+
+  ``sha256`` is the digest of ``state_dict`` and ``extra`` (:func:`content_digest`: every
+  tensor's dtype, shape and bytes, every other value's repr, in stored order).  ``torch.load``
+  does not check the zip archive's CRCs, so a file whose bytes were damaged would otherwise
+  load silently; it is verified on reading (files written before it existed load without).
 
 Every file is read with ``torch.load(..., weights_only=True)``: no arbitrary code runs, and
-``extra`` may hold only tensors and plain Python containers/scalars (checked when saving).
+``extra`` may hold only tensors and plain Python containers/scalars (checked when saving).  No
+checkpoint holds NaN or inf in a floating-point tensor (weights, BatchNorm statistics,
+optimizer state): :func:`save_model` refuses to write one and :func:`read_checkpoint` to read
+one.  A file that is not a checkpoint at all (empty, text, another network's weights, ...)
+is refused with one message, ``not a GwcNet checkpoint: PATH (why)``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -37,7 +47,9 @@ __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "read_checkpoint",
+    "model_from_checkpoint",
     "load_model",
+    "content_digest",
     "save_model",
     "infer_config",
     "strip_prefixes",
@@ -48,13 +60,17 @@ FORMAT_VERSION = 1
 # Wrappers whose state_dict keys carry a prefix: nn.DataParallel / DistributedDataParallel
 # ("module.") and torch.compile ("_orig_mod.").
 _WRAPPER_PREFIXES = ("module.", "_orig_mod.")
-_MAX_LISTED_KEYS = 20
+# Keys listed per kind in the one-line "does not fit" message (all are in the exception).
+_MAX_KEYS_IN_MESSAGE = 3
+# Zip (torch.save since 1.6) and pickle protocol 2+ (the legacy format) magic bytes.
+_TORCH_MAGIC = (b"PK\x03\x04", b"\x80")
 
 PathLike = Union[str, os.PathLike]
 
 
 class CheckpointError(RuntimeError):
-    """A checkpoint file that cannot be read, or whose weights do not fit the model.
+    """A checkpoint file that cannot be read, is damaged or is not a GwcNet checkpoint, whose
+    weights do not fit the model, or weights that cannot be saved (non-finite values).
 
     ``missing``, ``unexpected`` and ``mismatched`` (``(key, checkpoint_shape, model_shape)``)
     hold the complete lists when the weights do not fit; the message lists the first few.
@@ -131,9 +147,10 @@ def infer_config(state_dict: Mapping[str, Tensor]) -> Tuple[str, Dict[str, int]]
 
 
 def _list_keys(title: str, items: List[str]) -> str:
-    shown = items[:_MAX_LISTED_KEYS]
-    more = f"\n    ... and {len(items) - len(shown)} more" if len(items) > len(shown) else ""
-    return f"  {title} ({len(items)}):\n" + "".join(f"    {item}\n" for item in shown) + more
+    shown = ", ".join(items[:_MAX_KEYS_IN_MESSAGE])
+    more = f", ... and {len(items) - _MAX_KEYS_IN_MESSAGE} more" if (
+        len(items) > _MAX_KEYS_IN_MESSAGE) else ""
+    return f"{title} ({len(items)}): {shown}{more}"
 
 
 def _check_fit(model: nn.Module, state_dict: Mapping[str, Tensor], path: Path) -> None:
@@ -147,31 +164,111 @@ def _check_fit(model: nn.Module, state_dict: Mapping[str, Tensor], path: Path) -
     )
     if not (missing or unexpected or mismatched):
         return
-    parts = [
-        f"checkpoint {path} does not fit {model.name} ({model.extra_repr()}):\n",
-        _list_keys("missing keys", list(missing)) if missing else "",
-        _list_keys("unexpected keys", list(unexpected)) if unexpected else "",
-        _list_keys(
-            "shape mismatches (key: checkpoint vs model)",
-            [f"{k}: {list(a)} vs {list(b)}" for k, a, b in mismatched],
-        )
-        if mismatched
-        else "",
-    ]
-    raise CheckpointError("".join(parts).rstrip(), missing, unexpected, mismatched)
+    parts = []
+    if missing:
+        parts.append(_list_keys("missing keys", list(missing)))
+    if unexpected:
+        parts.append(_list_keys("unexpected keys", list(unexpected)))
+    if mismatched:
+        parts.append(_list_keys("shape mismatches (key: checkpoint vs model)",
+                                [f"{k}: {list(a)} vs {list(b)}" for k, a, b in mismatched]))
+    raise CheckpointError(
+        f"checkpoint {path} does not fit {model.name} ({model.extra_repr()}): "
+        + "; ".join(parts), missing, unexpected, mismatched)
+
+
+def _not_a_checkpoint(path: Path, why: str) -> CheckpointError:
+    return CheckpointError(f"not a GwcNet checkpoint: {path} ({why})")
+
+
+def _load_failure_reason(path: Path, exc: Exception) -> str:
+    """Why ``torch.load`` failed, in a few words."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        return "the file is empty"
+    if not head.startswith(_TORCH_MAGIC):
+        return f"not a file written by torch.save; it starts with {head!r}"
+    text = str(exc)
+    # weights_only's refusal is several paragraphs; its one informative line names the type.
+    for line in text.splitlines():
+        if "Unsupported global" in line or "WeightsUnpickler error" in line:
+            return ("it holds Python objects that torch.load(weights_only=True) refuses to "
+                    f"run: {line.strip()}")
+    first = text.splitlines()[0] if text else ""
+    return f"damaged or truncated: {type(exc).__name__}: {first}"
 
 
 def _torch_load(path: Path, map_location) -> Any:
-    if not path.is_file():
+    if path.is_dir():
+        raise _not_a_checkpoint(path, "a folder")
+    if not path.exists():
         raise FileNotFoundError(f"checkpoint file not found: {path}")
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
-    # A damaged file surfaces as many unrelated types (UnpicklingError, EOFError, OSError,
-    # KeyError, RuntimeError from the zip reader, ...); all mean "this file is unreadable".
+    except OSError as exc:
+        raise _not_a_checkpoint(path, f"cannot read it: {exc.strerror or exc}") from exc
+    # A damaged file surfaces as many unrelated types (UnpicklingError, EOFError, KeyError,
+    # RuntimeError from the zip reader, ...); all mean "this file is unreadable".
     except Exception as exc:
-        raise CheckpointError(
-            f"could not read checkpoint {path}: {type(exc).__name__}: {exc}"
-        ) from exc
+        raise _not_a_checkpoint(path, _load_failure_reason(path, exc)) from exc
+
+
+def _feed(h: Any, obj: Any) -> None:
+    if isinstance(obj, Tensor):
+        t = obj.detach().cpu().contiguous().reshape(-1)
+        h.update(f"T{t.dtype}{tuple(obj.shape)}:".encode())
+        h.update(t.view(torch.uint8).numpy())
+    elif isinstance(obj, Mapping):
+        h.update(b"{")
+        for key, value in obj.items():
+            _feed(h, key)
+            _feed(h, value)
+        h.update(b"}")
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"[")
+        for item in obj:
+            _feed(h, item)
+        h.update(b"]")
+    elif isinstance(obj, (set, frozenset)):
+        h.update(f"set{sorted(map(repr, obj))}".encode())
+    else:
+        h.update(f"{type(obj).__name__}:{obj!r};".encode())
+
+
+def content_digest(state_dict: Mapping[str, Tensor], extra: Mapping[str, Any]) -> str:
+    """The sha256 (hex) that :func:`save_model` stores: of every tensor's dtype, shape and
+    bytes and every other value's repr in ``state_dict`` and ``extra``, in their order."""
+    h = hashlib.sha256()
+    _feed(h, state_dict)
+    _feed(h, extra)
+    return h.hexdigest()
+
+
+def _non_finite(obj: Any, where: str) -> List[str]:
+    """Where the floating-point tensors in ``obj`` hold NaN or inf."""
+    if isinstance(obj, Tensor):
+        if obj.is_floating_point() or obj.is_complex():
+            return [] if bool(torch.isfinite(obj).all()) else [where]
+        return []
+    if isinstance(obj, Mapping):
+        return [w for k, v in obj.items() for w in _non_finite(v, f"{where}[{k!r}]")]
+    if isinstance(obj, (list, tuple)):
+        return [w for i, v in enumerate(obj) for w in _non_finite(v, f"{where}[{i}]")]
+    return []
+
+
+def _describe(places: List[str]) -> str:
+    shown = ", ".join(places[:_MAX_KEYS_IN_MESSAGE])
+    more = f" and {len(places) - _MAX_KEYS_IN_MESSAGE} more" if (
+        len(places) > _MAX_KEYS_IN_MESSAGE) else ""
+    return f"{len(places)} tensor(s) hold NaN or inf: {shown}{more}"
+
+
+def _is_gwcnet_state_dict(state_dict: Mapping[str, Tensor]) -> bool:
+    """Whether the (unprefixed) keys are a GwcNet's: its 2D feature network and 3D dres0."""
+    return ("dres0.0.0.weight" in state_dict
+            and any(k.startswith("feature_extraction.") for k in state_dict))
 
 
 def read_checkpoint(path: PathLike, map_location: Any = "cpu") -> Checkpoint:
@@ -184,9 +281,15 @@ def read_checkpoint(path: PathLike, map_location: Any = "cpu") -> Checkpoint:
     path = Path(path)
     obj = _torch_load(path, map_location)
     if not isinstance(obj, dict):
-        raise CheckpointError(
-            f"checkpoint {path} holds a {type(obj).__name__}, not a dict of weights"
-        )
+        raise _not_a_checkpoint(path, f"it holds a {type(obj).__name__}, not a dict of weights")
+    ckpt = _parse(path, obj)
+    bad = _non_finite(ckpt.state_dict, "state_dict") + _non_finite(ckpt.extra, "extra")
+    if bad:
+        raise CheckpointError(f"checkpoint {path} is unusable: {_describe(bad)}")
+    return ckpt
+
+
+def _parse(path: Path, obj: dict) -> Checkpoint:
     if obj.get("format") == FORMAT:
         version = obj.get("format_version")
         if version != FORMAT_VERSION:
@@ -199,6 +302,12 @@ def read_checkpoint(path: PathLike, map_location: Any = "cpu") -> Checkpoint:
         ]
         if missing_fields:
             raise CheckpointError(f"checkpoint {path} lacks the fields {missing_fields}")
+        stored = obj.get("sha256")
+        if stored is not None and stored != content_digest(obj["state_dict"],
+                                                           obj.get("extra") or {}):
+            raise CheckpointError(
+                f"checkpoint {path} is damaged: its tensors do not match the sha256 stored in it "
+                f"(the file changed after it was written)")
         return Checkpoint(
             path=path,
             state_dict=strip_prefixes(obj["state_dict"]),
@@ -212,12 +321,16 @@ def read_checkpoint(path: PathLike, map_location: Any = "cpu") -> Checkpoint:
     # The authors' files keep the weights under "model"; otherwise expect a bare state_dict.
     state_dict = obj["model"] if isinstance(obj.get("model"), dict) else obj
     if not state_dict or not all(isinstance(v, Tensor) for v in state_dict.values()):
-        raise CheckpointError(
-            f"checkpoint {path} is neither a gwcnet checkpoint nor an authors' checkpoint "
-            f"(a dict with a 'model' state_dict) nor a bare state_dict; top-level keys: "
-            f"{sorted(map(str, obj))[:_MAX_LISTED_KEYS]}"
-        )
+        raise _not_a_checkpoint(
+            path, f"neither the gwcnet format, nor the authors' (a dict with a 'model' "
+                  f"state_dict), nor a bare state_dict; top-level keys: "
+                  f"{sorted(map(str, obj))[:_MAX_KEYS_IN_MESSAGE]}")
     state_dict = strip_prefixes(state_dict)
+    if not _is_gwcnet_state_dict(state_dict):
+        raise _not_a_checkpoint(
+            path, f"its {len(state_dict)} tensors are another network's: no "
+                  f"feature_extraction.* and dres0.* weights; first keys "
+                  f"{list(state_dict)[:_MAX_KEYS_IN_MESSAGE]}")
     name, variant = infer_config(state_dict)
     return Checkpoint(
         path=path,
@@ -256,7 +369,21 @@ def load_model(
             the missing and unexpected keys and the shape mismatches).
     """
     get_ops(impl)  # an unknown impl or a missing extension fails before the file is read
-    ckpt = read_checkpoint(path, map_location)
+    model = model_from_checkpoint(read_checkpoint(path, map_location), impl, maxdisp)
+    if isinstance(map_location, (str, torch.device)):
+        model.to(map_location)
+    return model.eval()
+
+
+def model_from_checkpoint(ckpt: Checkpoint, impl: str = "fused",
+                          maxdisp: Optional[int] = None) -> GwcNet:
+    """Build the GwcNet that ``ckpt`` describes (in training mode, on the CPU) and load its
+    weights; ``maxdisp`` overrides the recorded range.
+
+    Raises:
+        ValueError: an unknown ``impl`` or an invalid ``maxdisp``.
+        CheckpointError: the recorded model is invalid, or the weights do not fit it.
+    """
     try:
         variant = resolve_variant(ckpt.name, **ckpt.variant)
     except (ValueError, TypeError) as exc:
@@ -267,9 +394,7 @@ def load_model(
     model = build_model(ckpt.name, ckpt.maxdisp if maxdisp is None else maxdisp, impl, **variant)
     _check_fit(model, ckpt.state_dict, ckpt.path)
     model.load_state_dict(ckpt.state_dict, strict=True)
-    if isinstance(map_location, (str, torch.device)):
-        model.to(map_location)
-    return model.eval()
+    return model
 
 
 def _unwrap(model: nn.Module) -> GwcNet:
@@ -334,6 +459,10 @@ def save_model(
 
     Returns:
         ``path`` as a Path.
+
+    Raises:
+        CheckpointError: a floating-point tensor of the weights or of ``extra`` holds NaN or
+            inf (nothing is written: an earlier file at ``path`` stays).
     """
     net = _unwrap(model)
     if step is not None and (isinstance(step, bool) or not isinstance(step, int)):
@@ -342,6 +471,10 @@ def save_model(
     if not isinstance(extra, dict):
         raise TypeError(f"extra must be a dict or None; got {type(extra).__name__}")
     _check_loadable(extra, "extra")
+    state_dict = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+    bad = _non_finite(state_dict, "state_dict") + _non_finite(extra, "extra")
+    if bad:
+        raise CheckpointError(f"refusing to write checkpoint {path}: {_describe(bad)}")
     payload = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -349,8 +482,9 @@ def save_model(
         "maxdisp": net.maxdisp,
         "variant": dict(net.variant),
         "step": step,
-        "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "state_dict": state_dict,
         "extra": extra,
+        "sha256": content_digest(state_dict, extra),
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

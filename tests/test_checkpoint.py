@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import enum
 import re
+import struct
+import zipfile
 from collections import OrderedDict, defaultdict
 from pathlib import Path
 
@@ -14,7 +16,8 @@ from torch import nn
 
 import gwcnet
 from authors_fixtures import NAMES, authors_checkpoint, needs_fixtures  # noqa: F401
-from gwcnet.checkpoint import FORMAT, CheckpointError, infer_config, read_checkpoint, strip_prefixes
+from gwcnet.checkpoint import (FORMAT, CheckpointError, content_digest, infer_config,
+                               read_checkpoint, strip_prefixes)
 
 
 
@@ -211,9 +214,9 @@ def test_weights_that_do_not_fit_list_missing_unexpected_and_mismatched(tmp_path
     with pytest.raises(CheckpointError) as info:
         gwcnet.load_model(tmp_path / "bad.ckpt", impl="reference", maxdisp=48)
     msg = str(info.value)
-    assert str(tmp_path / "bad.ckpt") in msg
-    assert "missing keys (1)" in msg and "dres3.conv2.0.1.running_var" in msg
-    assert "unexpected keys (1)" in msg and "dres9.weight" in msg
+    assert "\n" not in msg and str(tmp_path / "bad.ckpt") in msg
+    assert "missing keys (1): dres3.conv2.0.1.running_var" in msg
+    assert "unexpected keys (1): dres9.weight" in msg
     assert "feature_extraction.layer1.0.conv1.0.0.weight: [32, 32, 1, 1] vs [32, 32, 3, 3]" in msg
     assert info.value.missing == ("dres3.conv2.0.1.running_var",)
     assert info.value.unexpected == ("dres9.weight",)
@@ -222,33 +225,112 @@ def test_weights_that_do_not_fit_list_missing_unexpected_and_mismatched(tmp_path
     )
 
 
-def test_unrelated_state_dict_is_refused_with_a_short_listing(tmp_path):
+def test_another_networks_state_dict_is_not_a_gwcnet_checkpoint(tmp_path):
     torch.save(nn.Sequential(*[nn.Linear(2, 2) for _ in range(30)]).state_dict(), tmp_path / "o.pt")
-    with pytest.raises(CheckpointError, match=r"unexpected keys \(60\)") as info:
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"not a GwcNet checkpoint: {tmp_path / 'o.pt'} (its 60 tensors are another "
+            f"network's")) as info:
         gwcnet.load_model(tmp_path / "o.pt", impl="reference")
-    assert "... and 40 more" in str(info.value)
+    assert "\n" not in str(info.value) and "'0.weight'" in str(info.value)
 
 
 @pytest.mark.parametrize(
-    "content",
-    [b"", b"not a checkpoint at all", bytes(range(256)) * 8, "truncated"],
-    ids=["empty", "text", "binary", "truncated"],
+    "content, why",
+    [(b"", "the file is empty"), (b"not a checkpoint at all", "not a file written by torch.save"),
+     (bytes(range(256)) * 8, "not a file written by torch.save"),
+     ("truncated", "damaged or truncated"), ("folder", "a folder")],
+    ids=["empty", "text", "binary", "truncated", "folder"],
 )
-def test_corrupt_file_error_names_the_file(tmp_path, content):
+def test_unreadable_files_are_not_a_gwcnet_checkpoint(tmp_path, content, why):
     path = tmp_path / "corrupt.ckpt"
     if content == "truncated":
         gwcnet.save_model(_small_model("gwcnet-g"), path)
         content = path.read_bytes()[:4096]
-    path.write_bytes(content)
-    with pytest.raises(CheckpointError, match=re.escape(f"could not read checkpoint {path}")):
+    if content == "folder":
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    with pytest.raises(CheckpointError, match=re.escape(f"not a GwcNet checkpoint: {path} ({why}")
+                       ) as info:
         gwcnet.load_model(path, impl="reference")
+    assert "\n" not in str(info.value)
 
 
 def test_unsafe_pickle_is_refused_and_not_executed(tmp_path):
     path = tmp_path / "unsafe.ckpt"
     torch.save({"model": {"x": torch.zeros(1)}, "cfg": Path("/etc")}, path)
-    with pytest.raises(CheckpointError, match=re.escape(f"could not read checkpoint {path}")):
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"not a GwcNet checkpoint: {path} (it holds Python objects that "
+            f"torch.load(weights_only=True) refuses")) as info:
         read_checkpoint(path)
+    assert "\n" not in str(info.value)
+
+
+def _tensor_bytes_offset(path: Path) -> int:
+    """Offset in the file of the data of the largest tensor (stored uncompressed)."""
+    with zipfile.ZipFile(path) as zf:
+        info = max(zf.infolist(), key=lambda i: i.file_size)
+    with open(path, "rb") as f:
+        f.seek(info.header_offset)
+        header = f.read(30)
+    name_len, extra_len = struct.unpack("<HH", header[26:30])
+    return info.header_offset + 30 + name_len + extra_len + info.file_size // 2
+
+
+@pytest.mark.parametrize("damage", [b"\x00\x01", b"\xff" * 8], ids=["finite", "nan"])
+def test_damaged_bytes_are_detected_by_the_checksum(tmp_path, damage):
+    """torch.load does not check the zip's CRCs: without the stored sha256 a flipped byte loads
+    silently (as another finite number, or as NaN)."""
+    path = gwcnet.save_model(_small_model("gwcnet-g"), tmp_path / "x.ckpt", step=3,
+                             extra={"optimizer": {"state": {0: {"exp_avg": torch.ones(4)}}}})
+    before = torch.load(path, weights_only=True)
+    offset = _tensor_bytes_offset(path)
+    with open(path, "r+b") as f:
+        f.seek(offset)
+        f.write(damage)
+    after = torch.load(path, weights_only=True)  # no error from torch itself
+    assert any(not torch.equal(before["state_dict"][k], after["state_dict"][k])
+               for k in before["state_dict"])
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"checkpoint {path} is damaged: its tensors do not match the sha256")):
+        read_checkpoint(path)
+
+
+def test_files_without_checksum_still_load_but_not_with_non_finite_values(tmp_path):
+    path = gwcnet.save_model(_small_model("gwcnet-g"), tmp_path / "old.ckpt", step=1)
+    obj = torch.load(path, weights_only=True)
+    assert obj["sha256"] == content_digest(obj["state_dict"], obj["extra"])
+    del obj["sha256"]  # as written before the checksum existed
+    torch.save(obj, path)
+    assert read_checkpoint(path).step == 1
+    obj["state_dict"]["dres0.0.0.weight"][0, 0, 0, 0, 0] = float("inf")
+    torch.save(obj, path)
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"checkpoint {path} is unusable: 1 tensor(s) hold NaN or inf: "
+            f"state_dict['dres0.0.0.weight']")):
+        gwcnet.load_model(path, impl="reference")
+    authors = tmp_path / "authors.ckpt"
+    torch.save({"model": obj["state_dict"]}, authors)
+    with pytest.raises(CheckpointError, match="hold NaN or inf"):
+        read_checkpoint(authors)
+
+
+def test_non_finite_weights_or_optimizer_state_are_not_saved(tmp_path):
+    model = _small_model("gwcnet-g")
+    path = gwcnet.save_model(model, tmp_path / "good.ckpt", step=1)
+    good = path.read_bytes()
+    with torch.no_grad():
+        model.dres0[0][0].weight[0, 0, 0, 0, 0] = float("nan")
+    with pytest.raises(CheckpointError, match=re.escape(
+            f"refusing to write checkpoint {path}: 1 tensor(s) hold NaN or inf: "
+            f"state_dict['dres0.0.0.weight']")):
+        gwcnet.save_model(model, path, step=2)
+    assert path.read_bytes() == good  # the earlier file is untouched
+    state = {"state": {0: {"exp_avg": torch.tensor([1.0, float("inf")])}}}
+    with pytest.raises(CheckpointError, match=re.escape(
+            "extra['optimizer']['state'][0]['exp_avg']")):
+        gwcnet.save_model(_small_model("gwcnet-g"), path, extra={"optimizer": state})
+    assert path.read_bytes() == good
 
 
 def test_bad_arguments_are_not_blamed_on_the_file(tmp_path):
@@ -268,8 +350,10 @@ def test_missing_file_and_non_dict_content(tmp_path):
     with pytest.raises(FileNotFoundError, match="checkpoint file not found"):
         gwcnet.load_model(tmp_path / "nope.ckpt", impl="reference")
     torch.save([torch.zeros(1)], tmp_path / "list.pt")
-    with pytest.raises(CheckpointError, match="holds a list, not a dict"):
+    with pytest.raises(CheckpointError, match=r"not a GwcNet checkpoint: .*list.pt \(it holds a "
+                                              r"list, not a dict"):
         read_checkpoint(tmp_path / "list.pt")
     torch.save({"epoch": 1, "note": "hi"}, tmp_path / "meta.pt")
-    with pytest.raises(CheckpointError, match="neither a gwcnet checkpoint"):
+    with pytest.raises(CheckpointError, match=r"not a GwcNet checkpoint: .*meta.pt \(neither "
+                                              r"the gwcnet format"):
         read_checkpoint(tmp_path / "meta.pt")
