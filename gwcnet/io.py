@@ -4,7 +4,8 @@
 * KITTI 16-bit disparity PNG: :func:`read_kitti_disparity`, :func:`write_kitti_disparity`.
 * Any disparity file by extension: :func:`read_disparity`.
 * Middlebury 2014 ``calib.txt``: :func:`read_middlebury_calib`.
-* 8-bit images: :func:`read_image` (-> RGB), :func:`write_image`.
+* Images: :func:`read_image` (8- or 16-bit, greyscale or colour -> 8-bit RGB),
+  :func:`image_size` (checked without decoding), :func:`write_image` (8-bit).
 
 Disparity convention of every reader here: a float32 ``[H, W]`` array plus a boolean ``[H, W]``
 validity mask.  Unknown pixels (KITTI value 0; PFM ``inf``/``nan``; any disparity <= 0, which the
@@ -38,6 +39,7 @@ __all__ = [
     "MiddleburyCalib",
     "read_middlebury_calib",
     "read_image",
+    "image_size",
     "write_image",
 ]
 
@@ -331,18 +333,50 @@ def read_middlebury_calib(path: PathLike) -> MiddleburyCalib:
 # ----------------------------------------------------------------------------------------- images
 
 
-def read_image(path: PathLike) -> np.ndarray:
-    """Read a PNG/JPG/... image as uint8 RGB ``[H, W, 3]`` (greyscale is replicated, alpha
-    dropped)."""
+# Pillow's modes of 16-bit greyscale ("I" in older releases, as int32).
+_GREY16_MODES = ("I;16", "I;16B", "I;16L", "I")
+
+
+def _open_image(path: PathLike) -> Image.Image:
+    if Path(path).is_dir():
+        raise ImageFileError(path, "is a folder, not an image file")
     try:
-        with Image.open(path) as img:
-            if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
-                # convert("RGB") would silently clip 16-bit/float data to 8 bits.
-                raise ImageFileError(path, f"expected an 8-bit image, got Pillow mode {img.mode!r} "
-                                           "(a disparity map?)")
-            return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
+        img = Image.open(path)
     except UnidentifiedImageError:
         raise ImageFileError(path, "not an image Pillow can decode") from None
+    if img.mode == "F" or img.width == 0 or img.height == 0:
+        img.close()
+        problem = ("a floating-point image (a disparity map?); expected an 8- or 16-bit image"
+                   if img.mode == "F" else f"the image is empty ({img.width}x{img.height})")
+        raise ImageFileError(path, problem)
+    return img
+
+
+def image_size(path: PathLike) -> tuple[int, int]:
+    """``(height, width)`` of an image that :func:`read_image` accepts, from its header only
+    (no pixel is decoded: cheap enough to check a whole batch before running it)."""
+    with _open_image(path) as img:
+        return img.height, img.width
+
+
+def read_image(path: PathLike) -> np.ndarray:
+    """Read a PNG/JPG/... image as uint8 RGB ``[H, W, 3]``.
+
+    Greyscale is replicated and alpha dropped.  16-bit images keep their high byte, colour
+    and greyscale alike (Pillow reduces 16-bit colour PNGs that way; greyscale is done here
+    the same way); 32-bit float images are refused.
+    """
+    try:
+        with _open_image(path) as img:
+            if img.mode in _GREY16_MODES:
+                raw = np.asarray(img)
+                if raw.size and (raw.min() < 0 or raw.max() > 65535):
+                    raise ImageFileError(path, f"32-bit integer image with values in "
+                                               f"[{raw.min()}, {raw.max()}]; expected 8 or "
+                                               f"16 bits")
+                grey = (raw.astype(np.uint32) >> 8).astype(np.uint8)
+                return np.repeat(grey[..., None], 3, axis=2)
+            return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
     except OSError as err:
         if isinstance(err, FileNotFoundError):
             raise

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import zlib
 
 import numpy as np
 import pytest
@@ -251,10 +252,41 @@ def test_read_image_modes(tmp_path):
     assert jpg.shape == (5, 6, 3) and jpg.dtype == np.uint8
 
 
+def _png_bytes(width: int, height: int, colour_type: int, rows: bytes) -> bytes:
+    """A PNG assembled by hand (bit depth 16 unless the rows are empty), independently of
+    Pillow, which cannot write 16-bit colour."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    header = struct.pack(">IIBBBBB", width, height, 16, colour_type, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows))
+            + chunk(b"IEND", b""))
+
+
+def test_16_bit_greyscale_and_colour_are_read_alike(tmp_path):
+    """Both keep their high byte (Pillow's own reduction of 16-bit colour)."""
+    values = np.array([[0, 255, 256, 1000], [30000, 65280, 65535, 12345]], dtype=">u2")
+    rows = b"".join(b"\x00" + row.tobytes() for row in values)
+    (tmp_path / "grey16.png").write_bytes(_png_bytes(4, 2, 0, rows))
+    rgb16 = np.repeat(values[..., None], 3, axis=2)
+    rows = b"".join(b"\x00" + row.tobytes() for row in rgb16)
+    (tmp_path / "rgb16.png").write_bytes(_png_bytes(4, 2, 2, rows))
+    expected = np.repeat((values >> 8).astype(np.uint8)[..., None], 3, axis=2)
+    np.testing.assert_array_equal(io.read_image(tmp_path / "grey16.png"), expected)
+    np.testing.assert_array_equal(io.read_image(tmp_path / "rgb16.png"), expected)
+    assert io.image_size(tmp_path / "grey16.png") == io.image_size(tmp_path / "rgb16.png") == (2, 4)
+
+
 def test_read_image_errors(tmp_path):
-    Image.fromarray(np.zeros((3, 3), np.uint16)).save(tmp_path / "d16.png")
-    with pytest.raises(io.ImageFileError, match="8-bit"):
-        io.read_image(tmp_path / "d16.png")
+    Image.fromarray(np.zeros((3, 3), np.float32)).save(tmp_path / "float.tiff")
+    with pytest.raises(io.ImageFileError, match="floating-point image"):
+        io.read_image(tmp_path / "float.tiff")
+    with pytest.raises(io.ImageFileError, match="is a folder"):
+        io.image_size(tmp_path)
+    (tmp_path / "empty.png").write_bytes(_png_bytes(0, 5, 2, b""))
+    with pytest.raises(io.ImageFileError, match=str(tmp_path / "empty.png")):
+        io.read_image(tmp_path / "empty.png")
     (tmp_path / "junk.png").write_bytes(b"\x00garbage")
     with pytest.raises(io.ImageFileError, match="decode"):
         io.read_image(tmp_path / "junk.png")
