@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 import gwcnet
-from gwcnet import cli, io
+from gwcnet import cli, io, visualize
 from gwcnet.predict import predict
 
 # The authors' normalisation constants, written out independently of the package.
@@ -228,9 +228,9 @@ def test_cli_single_pair_outputs(tmp_path, tiny_ckpt, tiny_model, capsys):
     np.testing.assert_allclose(disp, expected, rtol=1e-5, atol=1e-5)
     kitti, valid = io.read_kitti_disparity(out / "a_l_disp.png")
     assert valid.all() and np.abs(kitti - disp).max() <= 1 / 512 + 1e-6
-    colour = io.read_image(out / "a_l_color.png")
-    assert colour.shape[0] == 24 and colour.shape[1] > 40
-    assert io.read_image(out / "a_l_error.png").shape[1] == 40
+    np.testing.assert_array_equal(io.read_image(out / "a_l_color.png"),
+                                  visualize.disparity_image(disp))
+    assert io.read_image(out / "a_l_error.png").shape[1] >= 40  # enlarged for its legend
 
     report = json.loads((out / "predictions.json").read_text())
     assert report["trained"] is True and report["model"] == "gwcnet-gc"
