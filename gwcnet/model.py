@@ -347,6 +347,14 @@ def resolve_variant(
         raise ValueError(f"base_channels must be a positive int; got {base_channels!r}")
     if num_groups is None:
         num_groups = max(1, _PAPER_NUM_GROUPS * base_channels // _PAPER_BASE_CHANNELS)
+        if FEATURE_CHANNELS % num_groups:
+            raise ValueError(
+                f"base_channels {base_channels} gives num_groups {num_groups} "
+                f"(max(1, {_PAPER_NUM_GROUPS} * base_channels // {_PAPER_BASE_CHANNELS})), "
+                f"which does not divide the {FEATURE_CHANNELS} feature channels; use "
+                f"base_channels 32, 16, 8, 4, 2 or 1, or give num_groups (a divisor of "
+                f"{FEATURE_CHANNELS})"
+            )
     if not isinstance(num_groups, int) or num_groups < 1 or FEATURE_CHANNELS % num_groups:
         raise ValueError(
             f"num_groups must be a positive divisor of the {FEATURE_CHANNELS} feature channels; "

@@ -279,6 +279,10 @@ def test_model_copies_and_pickles_with_its_impl():
         ({"name": "gwcnet-g", "maxdisp": 0}, "maxdisp must be a positive multiple of 16"),
         ({"name": "gwcnet-g", "base_channels": 0}, "base_channels must be a positive int"),
         ({"name": "gwcnet-g", "num_groups": 7}, "num_groups must be a positive divisor of the 320"),
+        # The default num_groups of base_channels 3 does not divide: say which argument chose it.
+        ({"name": "gwcnet-gc", "base_channels": 3},
+         "base_channels 3 gives num_groups 3 (max(1, 40 * base_channels // 32)), which does not "
+         "divide the 320 feature channels"),
         ({"name": "gwcnet-g", "concat_channels": 12}, "concat_channels must be 0 or None"),
         ({"name": "gwcnet-gc", "concat_channels": -1}, "concat_channels must be a positive int"),
     ],
