@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
+from .utils import resolve_device
+
 __all__ = ["Runtime", "init_runtime", "shutdown", "all_reduce", "all_gather_floats", "barrier"]
 
 _TORCHRUN_VARS = ("RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
@@ -41,12 +43,8 @@ class Runtime:
 
 
 def _pick_device(device: str, local_rank: int) -> torch.device:
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    dev = torch.device(device)
+    dev = resolve_device(device)
     if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"--device {device}: CUDA is not available on this machine")
         if dev.index is None:
             # One GPU per process: torchrun's LOCAL_RANK picks it.
             dev = torch.device("cuda", local_rank)

@@ -1,17 +1,24 @@
-"""Small helpers shared by inference, evaluation, training and checkpoints: autocast by name
-and atomic file writes."""
+"""Small helpers shared by inference, evaluation, training and checkpoints: autocast by name,
+devices by name, atomic file writes (and the clean-up of what a killed writer left), strict JSON
+and the interruption raised for SIGTERM."""
 
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
+import re
+import signal
 import uuid
 from pathlib import Path
-from typing import BinaryIO, Callable, Optional, Sequence
+from typing import BinaryIO, Callable, List, Optional, Sequence
 
 import torch
 
-__all__ = ["AMP_DTYPES", "autocast", "atomic_write", "atomic_write_text"]
+__all__ = ["AMP_DTYPES", "autocast", "resolve_device", "atomic_write", "atomic_write_text",
+           "temporary_path", "remove_stale_temporaries", "json_safe", "write_json",
+           "Interrupted"]
 
 # --amp names -> autocast dtype (None: no autocast).
 AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -32,6 +39,49 @@ def autocast(amp: Optional[str], device: torch.device,
     return torch.autocast(device_type=device.type, dtype=AMP_DTYPES[amp])
 
 
+def resolve_device(name: Optional[str], option: str = "--device") -> torch.device:
+    """The torch device called ``name`` ("cpu", "cuda", "cuda:1", "mps", ...), checked to exist
+    on this machine; ``None`` or "auto": CUDA if available, else the CPU.
+
+    Raises:
+        ValueError: an unknown device name, or a device this machine does not have (the
+            message names ``option``).
+    """
+    if name is None or name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"{option} {name!r}: not a device name (expected cpu, cuda, cuda:N "
+                         f"or auto)") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            build = (f"CUDA {torch.version.cuda} build" if torch.version.cuda
+                     else "CPU-only build")
+            raise ValueError(f"{option} {name}: CUDA is not available on this machine (torch "
+                             f"{torch.__version__}, {build}); use --device cpu")
+        count = torch.cuda.device_count()
+        if device.index is not None and device.index >= count:
+            raise ValueError(f"{option} {name}: this machine has {count} CUDA device(s), "
+                             f"cuda:0 to cuda:{count - 1}")
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ValueError(f"{option} {name}: MPS is not available on this machine")
+    elif device.type != "cpu":
+        raise ValueError(f"{option} {name}: unsupported device type {device.type!r} (expected "
+                         f"cpu, cuda, cuda:N or mps)")
+    return device
+
+
+def temporary_path(path: Path) -> Path:
+    """A unique temporary name beside ``path`` that :func:`remove_stale_temporaries` knows."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
+# What temporary_path makes: .<name>.<pid>.<8 hex digits>.tmp
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.tmp$")
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
     """Create or replace ``path`` with what ``write(file)`` writes into a binary file.
 
@@ -41,7 +91,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
     parent folder must exist.  Returns ``path`` as a Path.
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp = temporary_path(path)
     try:
         with open(tmp, "xb") as f:
             write(f)
@@ -56,3 +106,59 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """:func:`atomic_write` of ``text``, UTF-8 encoded."""
     return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's process
+    return True
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> List[Path]:
+    """Delete the temporary files that :func:`atomic_write` leaves in ``folder`` when its
+    process is killed mid-write (``kill -9``, power loss): those whose process no longer runs.
+    Returns the paths removed."""
+    removed = []
+    folder = Path(folder)
+    if not folder.is_dir():
+        return removed
+    for entry in folder.iterdir():
+        match = _TEMPORARY.match(entry.name)
+        if match is None or not entry.is_file() or _process_alive(int(match["pid"])):
+            continue
+        try:
+            entry.unlink()
+        except FileNotFoundError:
+            continue  # removed by another process meanwhile
+        removed.append(entry)
+    return removed
+
+
+def json_safe(value):
+    """NaN/inf -> None (strict JSON has no such numbers), recursively."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    """Write ``obj`` as indented strict JSON (non-finite floats as null), atomically."""
+    atomic_write_text(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop by signal ``signum`` (the ``gwcnet`` command raises it for SIGTERM, as Python
+    raises KeyboardInterrupt for SIGINT); ``str()`` says what was saved, where known."""
+
+    def __init__(self, signum: int = signal.SIGINT, message: str = ""):
+        super().__init__(message)
+        self.signum = int(signum)
+        self.message = message
