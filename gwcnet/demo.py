@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -28,6 +27,7 @@ import torch.nn.functional as F
 from PIL import Image
 
 from . import baselines
+from .cli import CommandError, check_maxdisp_fits, prepare_output_dir
 from .metrics import disparity_metrics, valid_mask
 from .predict import add_model_arguments, format_metrics, model_from_args, predict, \
     write_prediction
@@ -37,12 +37,16 @@ from .visualize import write_disparity_image
 __all__ = ["load_motorcycle", "predict_motorcycle", "add_parser", "main"]
 
 
+def _scaled_width(width: int, scale: float) -> int:
+    return max(1, round(width * scale))
+
+
 def _resize(image: np.ndarray, scale: float) -> np.ndarray:
     """Area-average downscale of a uint8 ``[H, W, 3]`` image by ``scale`` <= 1."""
     if scale == 1.0:
         return image
     h, w = image.shape[:2]
-    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    size = (_scaled_width(w, scale), _scaled_width(h, scale))
     return np.asarray(Image.fromarray(image).resize(size, Image.BOX))
 
 
@@ -122,16 +126,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def main(args: argparse.Namespace) -> int:
     """Run the demo; returns the exit status."""
     if not 0.0 < args.scale <= 1.0:
-        raise ValueError(f"--scale must be in (0, 1], got {args.scale}")
-    _print_build_info()
+        raise CommandError(f"--scale must be in (0, 1], got {args.scale}")
     left, right, gt = load_motorcycle()
+    check_maxdisp_fits(args.maxdisp, _scaled_width(left.shape[1], args.scale),
+                       f"the Motorcycle pair at --scale {args.scale:g}")
     loaded = model_from_args(args)
+    out_dir = prepare_output_dir(args.out)
+    _print_build_info()
     print(f"model {loaded.model.name}, maxdisp {loaded.model.maxdisp} at scale {args.scale:g}, "
           f"impl {args.impl}, device {loaded.device}, amp {args.amp}")
     print(f"weights: {loaded.weights}")
     disp, elapsed = predict_motorcycle(loaded.model, args.scale, args.amp, (left, right))
     valid = valid_mask(gt, loaded.model.maxdisp / args.scale)
-    out_dir = Path(args.out)
     # One colour range for prediction and ground truth, so that the two pictures compare.
     vmax = float(gt[valid].max())
     written = write_prediction(out_dir, "motorcycle", disp, gt, valid, vmax=vmax)

@@ -4,7 +4,8 @@ Metrics are the authors': on the pixels with valid ground truth and ``gt < maxdi
 (:mod:`gwcnet.metrics`), averaged over images, skipping images with less than 10% valid pixels:
 EPE, D1 (error > 3 px and > 5% of the true disparity), > 1/2/3 px (> 2 px is Middlebury's
 bad-2.0).  Each run writes ``report_<dataset>_<split>.json`` and ``.md`` with the means, the
-per-image values and the network's time per image.
+per-image values and the network's time per image (``..._interrupted.json`` and ``.md``, for
+the images done, when Ctrl-C or SIGTERM stops it).
 
 :func:`write_kitti_submission` writes KITTI's ``disp_0/<name>.png`` uint16 files at each image's
 original size (test-time padding removed, values rounded and clipped to the 16-bit range) and
@@ -14,9 +15,9 @@ zips them.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
+import signal
 import statistics
 import sys
 import time
@@ -30,6 +31,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
+from .cli import check_maxdisp_fits, fraction, non_negative_int, positive_int, prepare_output_dir
 from .datasets import DATASETS, DEFAULT_PROTOCOL, StereoDataset, collate, open_dataset
 from .io import write_kitti_disparity
 from .lists import add_discovery_arguments
@@ -37,7 +39,7 @@ from .metrics import METRIC_NAMES, MetricAverager
 from .predict import add_model_arguments, model_from_args
 from .synthetic import SyntheticConfig
 from .transforms import PROTOCOLS, parse_size, eval_transform
-from .utils import atomic_write, atomic_write_text, autocast
+from .utils import Interrupted, atomic_write, atomic_write_text, autocast, json_safe, write_json
 
 __all__ = ["crop_to_original", "evaluate_dataset", "write_kitti_submission", "write_report",
            "write_json", "json_safe", "add_parser", "main"]
@@ -73,7 +75,8 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
                      amp: str = "none", batch_size: int = 1, workers: int = 0,
                      maxdisp: int | None = None, min_valid_ratio: float = 0.1,
                      max_images: int | None = None, progress: bool = False,
-                     on_prediction: Callable[[str, np.ndarray], None] | None = None) -> dict:
+                     on_prediction: Callable[[str, np.ndarray], None] | None = None,
+                     stop_on_interrupt: bool = False) -> dict:
     """Run ``model`` (eval mode, no grad) over ``dataset`` and compute the metrics.
 
     Args:
@@ -83,10 +86,14 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
         max_images: evaluate only the first N samples.
         on_prediction: called with ``(name, disparity [H, W] at the original size)`` for
             every image (e.g. to write a submission).
+        stop_on_interrupt: a KeyboardInterrupt (Ctrl-C; the ``gwcnet`` command raises one
+            for SIGTERM too) ends the run early and the report covers the images done, with
+            ``"interrupted"`` the signal number; otherwise it propagates.
 
     Returns:
-        ``{"images", "skipped_low_valid", "unreadable", "metrics": {name: mean},
-        "timing": {...}, "per_image": [...]}``; metrics are NaN without ground truth.
+        ``{"images", "images_total", "interrupted", "skipped_low_valid", "unreadable",
+        "metrics": {name: mean}, "timing": {...}, "per_image": [...]}``; metrics are NaN
+        without ground truth; ``"interrupted"`` is None for a complete run.
     """
     maxdisp = maxdisp if maxdisp is not None else getattr(model, "maxdisp", None)
     if max_images is not None and max_images < len(dataset):
@@ -97,6 +104,7 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
     per_image: list[dict] = []
     unreadable: list[str] = []
     times: list[float] = []
+    interrupted = None
     was_training = model.training
     model.eval()
     try:
@@ -135,12 +143,18 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
                                          f"{list(full.shape)}); use a padding protocol (kitti, "
                                          f"pad16) to get predictions at the original size")
                     on_prediction(name, full)
+    except KeyboardInterrupt as exc:
+        if not stop_on_interrupt:
+            raise
+        interrupted = getattr(exc, "signum", signal.SIGINT)
     finally:
         model.train(was_training)
     summary = averager.summary()
     later = times[1:] or times
     return {
         "images": len(per_image),
+        "images_total": len(dataset),
+        "interrupted": interrupted,
         "evaluated": summary["images"],
         "skipped_low_valid": summary["skipped"],
         "unreadable": unreadable,
@@ -201,6 +215,9 @@ def _markdown(report: dict) -> str:
              f"{len(report['unreadable'])} unreadable)",
              f"- time per image: {1000 * report['timing']['mean_after_first_s']:.1f} ms mean "
              f"after the first, {1000 * report['timing']['median_s']:.1f} ms median", ""]
+    if report.get("interrupted"):
+        lines[-1:-1] = [f"- **interrupted** after {report['images']} of "
+                        f"{report['images_total']} images: the numbers cover those only"]
     if not math.isnan(m["epe"]):
         lines += ["| EPE [px] | D1 [%] | >1px [%] | >2px (bad-2.0) [%] | >3px [%] |",
                   "|---:|---:|---:|---:|---:|",
@@ -221,27 +238,15 @@ def _markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def json_safe(value):
-    """NaN/inf -> None (strict JSON has no such numbers), recursively."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    return value
-
-
-def write_json(path: str | os.PathLike, obj) -> None:
-    """Write ``obj`` as indented strict JSON (non-finite floats as null), atomically."""
-    atomic_write_text(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
-
-
 def write_report(report: dict, out_dir: str | os.PathLike) -> tuple[Path, Path]:
-    """Write ``report_<dataset>_<split>.json`` (NaN as ``null``) and ``.md`` into ``out_dir``."""
+    """Write ``report_<dataset>_<split>.json`` (NaN as ``null``) and ``.md`` into ``out_dir``;
+    ``report_<dataset>_<split>_interrupted.*`` for an interrupted run, which leaves the report
+    of an earlier complete run in place."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = f"report_{report['dataset']}_{report['split']}"
+    if report.get("interrupted"):
+        stem += "_interrupted"
     json_path, md_path = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
     write_json(json_path, report)
     atomic_write_text(md_path, _markdown(report))
@@ -257,7 +262,7 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
                    help="data set (default: synthetic, generated on the fly)")
     g.add_argument("--datapath", default=None, help="root folder of the data set")
     add_discovery_arguments(g)
-    g.add_argument("--workers", type=int, default=None,
+    g.add_argument("--workers", type=non_negative_int, default=None,
                    help="data loading processes (default: 0 on the CPU, else up to 12)")
 
 
@@ -290,15 +295,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="test-time cropping/padding (default: the data set's: sceneflow crop "
                         "960x512, kitti pad 1248x384, else pad to multiples of 16)")
     g.add_argument("--size", default=None, help="HxW of the crop/pad of the protocol")
-    g.add_argument("--batch-size", type=int, default=1)
-    g.add_argument("--max-images", type=int, default=None, help="only the first N samples")
-    g.add_argument("--min-valid", type=float, default=0.1,
+    g.add_argument("--batch-size", type=positive_int, default=1)
+    g.add_argument("--max-images", type=positive_int, default=None,
+                   help="only the first N samples")
+    g.add_argument("--min-valid", type=fraction, default=0.1,
                    help="skip images with a smaller fraction of valid pixels (default 0.1)")
     g.add_argument("--out", default="eval_results", help="report folder (default: %(default)s)")
     g.add_argument("--submission", action="store_true",
                    help="also write a KITTI submission (disp_0/*.png at the original sizes, "
                         "zipped) into OUT/submission_<dataset>_<split>/")
-    g.add_argument("--synthetic-samples", type=int, default=32,
+    g.add_argument("--synthetic-samples", type=positive_int, default=32,
                    help="number of synthetic validation scenes (default 32)")
     g.add_argument("--synthetic-size", default="256x512", help="HxW of synthetic scenes")
     g.add_argument("--seed", type=int, default=1, help="seed of the synthetic scenes")
@@ -322,16 +328,34 @@ def open_eval_dataset(args: argparse.Namespace, maxdisp: int) -> tuple[StereoDat
     return ds, split, protocol
 
 
+def _network_width(ds: StereoDataset) -> int | None:
+    """Width of the first sample as the network sees it (after the protocol's crop/pad)."""
+    sample = ds[0]
+    return int(sample["left"].shape[-1]) if "left" in sample else None
+
+
 def main(args: argparse.Namespace) -> int:
+    """Run ``gwcnet evaluate``: the report folder is checked first, the metrics printed before
+    the report is written; Ctrl-C or SIGTERM stops early and writes the partial report."""
     loaded = model_from_args(args)
     model = loaded.model
     ds, split, protocol = open_eval_dataset(args, model.maxdisp)
+    if args.maxdisp is not None:
+        width = _network_width(ds)
+        if width is not None:
+            check_maxdisp_fits(args.maxdisp, width, f"the {args.dataset} images under the "
+                               f"{protocol} protocol")
+    out = prepare_output_dir(args.out)
     workers = default_workers(args.workers, loaded.device)
+    count = min(len(ds), args.max_images or len(ds))
+    print(f"evaluating {loaded.weights} ({model.name}, maxdisp {model.maxdisp}) on {count} "
+          f"{args.dataset} {split} images, protocol {protocol}, device {loaded.device}",
+          flush=True)
     predictions: list[tuple[str, np.ndarray]] = []
     report = evaluate_dataset(
         model, ds, device=loaded.device, amp=args.amp, batch_size=args.batch_size,
         workers=workers, min_valid_ratio=args.min_valid, max_images=args.max_images,
-        progress=not args.no_progress,
+        progress=not args.no_progress, stop_on_interrupt=True,
         on_prediction=(lambda name, d: predictions.append((name, d))) if args.submission
         else None)
     device_name = (torch.cuda.get_device_name(loaded.device) if loaded.device.type == "cuda"
@@ -339,21 +363,27 @@ def main(args: argparse.Namespace) -> int:
     report = {"dataset": args.dataset, "split": split, "protocol": protocol,
               "weights": loaded.weights, "model": model.name, "maxdisp": model.maxdisp,
               "impl": model.impl, "amp": args.amp, "device": device_name, **report}
-    out = Path(args.out)
-    if args.submission:
+    interrupted = report["interrupted"]
+    m = report["metrics"]
+    if not math.isnan(m["epe"]):
+        partial = (f" (partial: {report['images']} of {report['images_total']})"
+                   if interrupted else "")
+        print(f"{args.dataset} {split}: {report['evaluated']} images{partial}  EPE "
+              f"{m['epe']:.4f} px  D1 {100 * m['d1']:.3f}%  >1px {100 * m['thres1']:.3f}%  "
+              f">2px {100 * m['thres2']:.3f}%  >3px {100 * m['thres3']:.3f}%  "
+              f"{1000 * report['timing']['mean_after_first_s']:.1f} ms/image", flush=True)
+    # A submission of part of the test set would be refused by the benchmark: none then.
+    if args.submission and not interrupted:
         report["submission"] = str(write_kitti_submission(
             predictions, out / f"submission_{args.dataset}_{split}"))
     json_path, md_path = write_report(report, out)
-    m = report["metrics"]
-    if not math.isnan(m["epe"]):
-        print(f"{args.dataset} {split}: {report['evaluated']} images  EPE {m['epe']:.4f} px  "
-              f"D1 {100 * m['d1']:.3f}%  >1px {100 * m['thres1']:.3f}%  "
-              f">2px {100 * m['thres2']:.3f}%  >3px {100 * m['thres3']:.3f}%  "
-              f"{1000 * report['timing']['mean_after_first_s']:.1f} ms/image")
     if report["unreadable"]:
-        print(f"warning: {len(report['unreadable'])} unreadable samples were skipped (listed "
-              f"in {md_path})", file=sys.stderr)
+        print(f"gwcnet evaluate: warning: {len(report['unreadable'])} unreadable samples were "
+              f"skipped (listed in {md_path})", file=sys.stderr)
     print(f"report: {json_path} {md_path}")
+    if interrupted:
+        raise Interrupted(interrupted, f"{report['images']} of {report['images_total']} "
+                                       f"images evaluated; partial report in {json_path}")
     if args.submission:
         print(f"submission: {report['submission']}")
     return 0

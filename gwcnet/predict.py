@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -26,14 +26,16 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from .checkpoint import load_model
-from .io import read_disparity, read_image, write_kitti_disparity, write_pfm
+from .cli import (EXIT_FAILURE, CommandError, check_maxdisp_fits, maxdisp_value,
+                  prepare_output_dir)
+from .io import image_size, read_disparity, read_image, write_kitti_disparity, write_pfm
 from .lists import read_list
 from .metrics import MetricAverager, valid_mask
 from .model import DEFAULT_MAXDISP, MODEL_NAMES, SIZE_MULTIPLE, build_model
 from .ops import IMPLS
 from .pretrained import DEFAULT_PRETRAINED, WeightsNotShipped, load_pretrained
 from .transforms import normalize
-from .utils import autocast
+from .utils import Interrupted, autocast, resolve_device, write_json
 from .visualize import write_disparity_image, write_error_image
 
 __all__ = [
@@ -79,6 +81,8 @@ def _to_unit_batch(image: ImageLike, name: str, device: torch.device) -> Tuple[T
                         f"{type(image).__name__}")
     if not batched:
         t = t.unsqueeze(0)
+    if t.numel() == 0:
+        raise ValueError(f"{name}: the image is empty (shape {list(image.shape)})")
     if t.dtype == torch.uint8:
         return t.float() / 255.0, batched
     if not t.dtype.is_floating_point:
@@ -172,7 +176,7 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--untrained", action="store_true",
                        help="random weights (seeded) instead of any checkpoint: for tests and "
                             "timing")
-    group.add_argument("--maxdisp", type=int, default=None,
+    group.add_argument("--maxdisp", type=maxdisp_value, default=None,
                        help="disparity range of the network, a multiple of 16 (default: the "
                             f"checkpoint's, else {DEFAULT_MAXDISP})")
     group.add_argument("--impl", choices=IMPLS, default="fused",
@@ -208,13 +212,10 @@ def model_from_args(args: argparse.Namespace) -> LoadedModel:
     random ones with ``--untrained``, or where no pretrained weights ship (warning loudly on
     stderr either way).
     """
-    if args.device is not None:
-        device = torch.device(args.device)
-    else:
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = resolve_device(args.device)
     untrained = getattr(args, "untrained", False)
     if untrained and args.loadckpt:
-        raise SystemExit("error: --untrained and --loadckpt exclude each other")
+        raise CommandError("--untrained and --loadckpt exclude each other")
     path = None if untrained else args.loadckpt or os.environ.get(WEIGHTS_ENV) or None
     if path is None and not untrained:
         try:
@@ -225,9 +226,9 @@ def model_from_args(args: argparse.Namespace) -> LoadedModel:
                   f"back to random weights.", file=sys.stderr, flush=True)
         else:
             if args.model is not None and args.model != model.name:
-                raise SystemExit(f"error: --model {args.model} but the pretrained weights "
-                                 f"{DEFAULT_PRETRAINED} are a {model.name}; pass --loadckpt, "
-                                 f"or --untrained for random weights")
+                raise CommandError(f"--model {args.model} but the pretrained weights "
+                                   f"{DEFAULT_PRETRAINED} are a {model.name}; pass --loadckpt, "
+                                   f"or --untrained for random weights")
             print(f"gwcnet: no --loadckpt: using the pretrained weights {DEFAULT_PRETRAINED} "
                   f"({model.name}, maxdisp {model.maxdisp})", file=sys.stderr, flush=True)
             return LoadedModel(model, device, f"pretrained {DEFAULT_PRETRAINED}", True)
@@ -238,13 +239,13 @@ def model_from_args(args: argparse.Namespace) -> LoadedModel:
         # caller's random state untouched.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(0)
-            model = build_model(name, args.maxdisp or DEFAULT_MAXDISP, args.impl)
+            model = build_model(name, DEFAULT_MAXDISP if args.maxdisp is None else args.maxdisp,
+                                args.impl)
         return LoadedModel(model.to(device).eval(), device, "UNTRAINED (random initialisation)",
                            False)
     model = load_model(path, impl=args.impl, map_location=device, maxdisp=args.maxdisp)
     if args.model is not None and args.model != model.name:
-        raise SystemExit(f"error: --model {args.model} but checkpoint {path} holds a "
-                         f"{model.name}")
+        raise CommandError(f"--model {args.model} but checkpoint {path} holds a {model.name}")
     return LoadedModel(model, device, str(path), True)
 
 
@@ -284,42 +285,88 @@ class Pair:
 
 
 _GLOB_CHARS = set("*?[")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
+DISPARITY_SUFFIXES = (".pfm", ".png")
 
 
-def _expand(pattern: str, option: str) -> List[Path]:
-    """A path, or a glob pattern expanded and sorted."""
+def _expand(pattern: str, option: str, suffixes: Sequence[str]) -> List[Path]:
+    """A file; a folder (its files with one of ``suffixes``, sorted); or a glob pattern
+    expanded and sorted."""
     if _GLOB_CHARS & set(pattern):
         matches = sorted(glob.glob(pattern))
         if not matches:
-            raise SystemExit(f"error: {option} pattern {pattern!r} matches no file")
+            raise CommandError(f"{option} pattern {pattern!r} matches no file")
         return [Path(m) for m in matches]
-    return [Path(pattern)]
+    path = Path(pattern)
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in suffixes and p.is_file())
+        if not files:
+            raise CommandError(f"{option} {path} is a folder without {'/'.join(suffixes)} files")
+        return files
+    return [path]
 
 
 def collect_pairs(args: argparse.Namespace) -> List[Pair]:
-    """The pairs named by ``--list`` or ``--left``/``--right``/``--gt``, in order."""
+    """The pairs named by ``--list`` or ``--left``/``--right``/``--gt`` (files, folders or
+    glob patterns, matched in sorted order), in order.  Files are checked by
+    :func:`check_pairs`."""
     if args.list is not None:
         if args.left or args.right or args.gt:
-            raise SystemExit("error: give either --list or --left/--right[/--gt], not both")
+            raise CommandError("give either --list or --left/--right[/--gt], not both")
         root = Path(args.root)
-        pairs = [Pair(root / e.left, root / e.right, None if e.disp is None else root / e.disp)
-                 for e in read_list(args.list)]
-    else:
-        if not (args.left and args.right):
-            raise SystemExit("error: give --left and --right (files or glob patterns), or --list")
-        lefts, rights = _expand(args.left, "--left"), _expand(args.right, "--right")
-        gts: Sequence[Optional[Path]] = _expand(args.gt, "--gt") if args.gt else [None] * len(lefts)
-        if not len(lefts) == len(rights) == len(gts):
-            counts = f"{len(lefts)} left, {len(rights)} right" + (f", {len(gts)} gt" if args.gt
-                                                                  else "")
-            raise SystemExit(f"error: --left, --right and --gt must name as many files each; "
-                             f"got {counts}")
-        pairs = [Pair(lf, rf, g) for lf, rf, g in zip(lefts, rights, gts)]
-    for pair in pairs:
-        for path in (pair.left, pair.right, pair.gt):
-            if path is not None and not path.is_file():
-                raise SystemExit(f"error: file not found: {path}")
-    return pairs
+        return [Pair(root / e.left, root / e.right, None if e.disp is None else root / e.disp)
+                for e in read_list(args.list)]
+    if not (args.left and args.right):
+        raise CommandError("give --left and --right (files, folders or glob patterns), or "
+                           "--list")
+    lefts = _expand(args.left, "--left", IMAGE_SUFFIXES)
+    rights = _expand(args.right, "--right", IMAGE_SUFFIXES)
+    gts: Sequence[Optional[Path]] = (_expand(args.gt, "--gt", DISPARITY_SUFFIXES) if args.gt
+                                     else [None] * len(lefts))
+    if not len(lefts) == len(rights) == len(gts):
+        counts = f"{len(lefts)} left, {len(rights)} right" + (f", {len(gts)} gt" if args.gt
+                                                              else "")
+        raise CommandError(f"--left, --right and --gt must name as many files each; got "
+                           f"{counts}")
+    return [Pair(lf, rf, g) for lf, rf, g in zip(lefts, rights, gts)]
+
+
+def _pair_problem(pair: Pair, maxdisp: Optional[int]) -> Optional[str]:
+    """What is wrong with the files of ``pair`` (None if nothing), from the image headers and
+    the ground truth."""
+    try:
+        (h, w), (hr, wr) = image_size(pair.left), image_size(pair.right)
+        if (h, w) != (hr, wr):
+            return f"{pair.left} is {w}x{h} but {pair.right} is {wr}x{hr}"
+        if pair.gt is not None:
+            if pair.gt.is_dir():
+                return f"ground truth {pair.gt} is a folder"
+            gt, _ = read_disparity(pair.gt)
+            if gt.shape != (h, w):
+                return (f"ground truth {pair.gt} is {gt.shape[1]}x{gt.shape[0]}, image "
+                        f"{pair.left} is {w}x{h}")
+        check_maxdisp_fits(maxdisp, w, str(pair.left))
+    except FileNotFoundError as exc:
+        return f"file not found: {exc.filename}"
+    except OSError as exc:
+        return f"{exc.filename}: {exc.strerror}"
+    except (ValueError, CommandError) as exc:
+        return str(exc)
+    return None
+
+
+def check_pairs(pairs: Sequence[Pair], maxdisp: Optional[int] = None) -> None:
+    """Check every pair before any is run: the files exist and decode as images of equal
+    size, the ground truth reads and has that size, and ``maxdisp`` (if given) does not exceed
+    the padded width.
+
+    Raises:
+        CommandError: naming the first problem and the number of bad pairs.
+    """
+    problems = [msg for msg in (_pair_problem(p, maxdisp) for p in pairs) if msg is not None]
+    if problems:
+        more = f" (and {len(problems) - 1} more bad pair(s))" if len(problems) > 1 else ""
+        raise CommandError(f"{problems[0]}{more}; no pair was run")
 
 
 def _output_stems(pairs: Sequence[Pair]) -> List[str]:
@@ -354,39 +401,47 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run ``gwcnet predict``; returns the exit status."""
+    """Run ``gwcnet predict``; returns the exit status.
+
+    Every pair is checked before the first runs; ``OUT/predictions.json`` records what was
+    done (``"status"``: running, completed, failed or interrupted), also when a pair fails to
+    decode (it is skipped and reported: exit status 1) or the run is interrupted.
+    """
     pairs = collect_pairs(args)
+    check_pairs(pairs, args.maxdisp)
     loaded = model_from_args(args)
-    out_dir = Path(args.out)
+    out_dir = prepare_output_dir(args.out)
     print(f"model {loaded.model.name}, maxdisp {loaded.model.maxdisp}, impl {args.impl}, "
           f"device {loaded.device}, amp {args.amp}; weights: {loaded.weights}", flush=True)
     averager = MetricAverager()
-    report = []
+    report: List[dict] = []
+    failures: List[str] = []
+    json_path = out_dir / "predictions.json"
+
+    def write_report(status: str) -> None:
+        summary = averager.summary() if averager.count else None
+        write_json(json_path, {
+            "status": status, "weights": loaded.weights, "trained": loaded.trained,
+            "model": loaded.model.name, "maxdisp": loaded.model.maxdisp,
+            "pairs_total": len(pairs), "pairs": report, "failed": failures, "mean": summary,
+            "skipped": averager.skipped})
+
+    write_report("running")
     start = time.perf_counter()
-    for pair, stem in zip(tqdm(pairs, desc="predict", unit="pair", disable=len(pairs) == 1),
-                          _output_stems(pairs)):
-        left, right = read_image(pair.left), read_image(pair.right)
-        if left.shape != right.shape:
-            raise SystemExit(f"error: {pair.left} is {left.shape[1]}x{left.shape[0]} but "
-                             f"{pair.right} is {right.shape[1]}x{right.shape[0]}")
-        disp = predict(loaded.model, left, right, amp=args.amp)
-        entry = {"left": str(pair.left), "right": str(pair.right), "outputs": []}
-        gt = valid = None
-        if pair.gt is not None:
-            gt, valid = read_disparity(pair.gt)
-            if gt.shape != disp.shape:
-                raise SystemExit(f"error: ground truth {pair.gt} is {gt.shape[1]}x{gt.shape[0]}, "
-                                 f"image {pair.left} is {disp.shape[1]}x{disp.shape[0]}")
-            valid &= valid_mask(gt, loaded.model.maxdisp)
-            (metrics,) = averager.update(disp, gt, valid)
-            entry["gt"] = str(pair.gt)
-            entry["metrics"] = metrics
-            line = format_metrics(metrics) if metrics else "skipped (< 10% valid ground truth)"
-            tqdm.write(f"{stem}: {line}")
-        entry["outputs"] = [str(p) for p in write_prediction(out_dir, stem, disp, gt, valid)]
-        report.append(entry)
+    try:
+        for pair, stem in zip(tqdm(pairs, desc="predict", unit="pair", disable=len(pairs) == 1),
+                              _output_stems(pairs)):
+            entry = _predict_pair(pair, stem, loaded, args.amp, out_dir, averager, failures)
+            if entry is not None:
+                report.append(entry)
+    except KeyboardInterrupt as exc:
+        write_report("interrupted")
+        raise Interrupted(getattr(exc, "signum", signal.SIGINT),
+                          f"{len(report)} of {len(pairs)} pair(s) done; their outputs and "
+                          f"{json_path} were written") from None
     elapsed = time.perf_counter() - start
-    print(f"{len(pairs)} pair(s) in {elapsed:.1f} s ({elapsed / len(pairs):.2f} s/pair); "
+    write_report("failed" if failures else "completed")
+    print(f"{len(report)} pair(s) in {elapsed:.1f} s ({elapsed / len(pairs):.2f} s/pair); "
           f"outputs in {out_dir}/")
     summary = averager.summary() if averager.count else None
     if summary is not None:
@@ -394,9 +449,34 @@ def main(args: argparse.Namespace) -> int:
               f"{format_metrics(summary)}")
     if not loaded.trained:
         _warn_untrained(loaded.model.name)
-    with open(out_dir / "predictions.json", "w") as f:
-        json.dump({"weights": loaded.weights, "trained": loaded.trained,
-                   "model": loaded.model.name, "maxdisp": loaded.model.maxdisp,
-                   "pairs": report, "mean": summary, "skipped": averager.skipped}, f,
-                  indent=2)
+    if failures:
+        raise CommandError(f"{len(failures)} of {len(pairs)} pair(s) failed, first: "
+                           f"{failures[0]}; the others were written, see {json_path}",
+                           EXIT_FAILURE)
     return 0
+
+
+def _predict_pair(pair: Pair, stem: str, loaded: LoadedModel, amp: str, out_dir: Path,
+                  averager: MetricAverager, failures: List[str]) -> Optional[dict]:
+    """Run and write one (checked) pair; returns its report entry, or None (and the reason in
+    ``failures``) when a file fails to decode."""
+    try:
+        left, right = read_image(pair.left), read_image(pair.right)
+        gt = valid = None
+        if pair.gt is not None:
+            gt, valid = read_disparity(pair.gt)
+    except (OSError, ValueError) as exc:
+        failures.append(str(exc))
+        tqdm.write(f"gwcnet predict: warning: {stem} skipped: {exc}", file=sys.stderr)
+        return None
+    disp = predict(loaded.model, left, right, amp=amp)
+    entry = {"left": str(pair.left), "right": str(pair.right), "outputs": []}
+    if gt is not None:
+        valid &= valid_mask(gt, loaded.model.maxdisp)
+        (metrics,) = averager.update(disp, gt, valid)
+        entry["gt"] = str(pair.gt)
+        entry["metrics"] = metrics
+        line = format_metrics(metrics) if metrics else "skipped (< 10% valid ground truth)"
+        tqdm.write(f"{stem}: {line}")
+    entry["outputs"] = [str(p) for p in write_prediction(out_dir, stem, disp, gt, valid)]
+    return entry

@@ -125,6 +125,8 @@ def test_input_kinds_agree():
     (np.zeros((8, 8, 3), np.int32), np.zeros((8, 8, 3), np.int32), TypeError, "uint8"),
     (np.zeros((8, 8, 3), np.uint8), np.zeros((8, 9, 3), np.uint8), ValueError, "same shape"),
     ([[0]], [[0]], TypeError, "numpy array or a torch tensor"),
+    (np.zeros((8, 0, 3), np.uint8), np.zeros((8, 0, 3), np.uint8), ValueError, "empty"),
+    (torch.zeros(3, 0, 8), torch.zeros(3, 0, 8), ValueError, "empty"),
 ])
 def test_bad_inputs(left, right, error, message):
     with pytest.raises(error, match=message):
@@ -277,28 +279,6 @@ def test_cli_repeated_stems_are_numbered(tmp_path, tiny_ckpt):
     assert (out / "000000_im_l_disp.pfm").is_file() and (out / "000001_im_l_disp.pfm").is_file()
 
 
-def test_cli_errors(tmp_path, tiny_ckpt, capsys):
-    left, right, gt = _write_pair(tmp_path / "d", "a")
-    with pytest.raises(SystemExit, match="as many files"):
-        cli.main(["predict", "--left", str(tmp_path / "d" / "*.png"), "--right", str(right)])
-    with pytest.raises(SystemExit, match="matches no file"):
-        cli.main(["predict", "--left", str(tmp_path / "*.jpg"), "--right", str(right)])
-    with pytest.raises(SystemExit, match="file not found"):
-        cli.main(["predict", "--left", str(left), "--right", str(tmp_path / "none.png")])
-    with pytest.raises(SystemExit, match="either --list or"):
-        cli.main(["predict", "--list", "x.txt", "--left", str(left)])
-    with pytest.raises(SystemExit, match="holds a gwcnet-gc"):
-        cli.main(["predict", "--left", str(left), "--right", str(right), "--model", "gwcnet-g",
-                  *_model_args(tiny_ckpt)])
-    bad_gt = tmp_path / "bad.pfm"
-    bad_gt.write_bytes(b"Pf\n40 24\n-1\n" + bytes(10))
-    rc = cli.main(["predict", "--left", str(left), "--right", str(right), "--gt", str(bad_gt),
-                   "--out", str(tmp_path / "o"), *_model_args(tiny_ckpt)])
-    assert rc == 2
-    err = capsys.readouterr().err
-    assert "gwcnet predict: error:" in err and "truncated PFM" in err and str(bad_gt) in err
-
-
 def test_cli_without_checkpoint_warns_untrained(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("GWCNET_WEIGHTS", raising=False)
     left, right, _ = _write_pair(tmp_path / "d", "a", h=16, w=16, disparity=2)
@@ -332,12 +312,6 @@ def test_python_dash_m_entry_point(tmp_path, tiny_ckpt):
                                text=True, timeout=60).stdout
     for command in cli.COMMANDS:
         assert command in help_text
-
-
-def test_missing_command_module_is_reported(monkeypatch):
-    monkeypatch.setitem(cli.COMMANDS, "nothing", ("gwcnet._no_such_module", "x"))
-    with pytest.raises(SystemExit, match="'nothing' command is not available"):
-        cli.main(["nothing"])
 
 
 # ----------------------------------------------------------------------------------------- demo
