@@ -9,9 +9,10 @@ Distributed: ``torchrun --nproc_per_node N -m gwcnet train ...`` (any number of 
 DDP; ``--batch-size`` is the global batch.  The training loop, its checkpoints, resume and
 limits are :class:`gwcnet.trainer.Trainer`'s.
 
-Exit status: 0 when the run ends (completed or ``--max-steps``), 1 when it cannot go on
-(:class:`gwcnet.trainer.TrainingError`), 2 for a bad option or file, 128 + the signal number
-after SIGINT/SIGTERM.
+Exit status (the convention of :mod:`gwcnet.cli`): 0 when the run ends (completed or
+``--max-steps``; also a ``--resume`` of a run already there, which changes nothing), 1 when it
+cannot go on (:class:`gwcnet.trainer.TrainingError`), 2 for a bad option or file, 128 + the
+signal number after SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -19,11 +20,11 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import sys
-from pathlib import Path
 
 import torch
 
+from .cli import (EXIT_FAILURE, ArgumentParser, CommandError, fraction, maxdisp_value,
+                  non_negative_int, positive_float, positive_int, prepare_output_dir)
 from .distributed import init_runtime, shutdown
 from .evaluate import add_data_arguments
 from .model import MODEL_NAMES
@@ -61,45 +62,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--testlist", default=None,
                    help="validation list file (default: the data set's validation split)")
     g.add_argument("--crop", default="256x512", help="random training crop HxW (multiples of 16)")
-    g.add_argument("--synthetic-size", type=int, default=4000,
+    g.add_argument("--synthetic-size", type=positive_int, default=4000,
                    help="synthetic scenes per epoch (default %(default)s)")
     g.add_argument("--color-jitter", action="store_true", help="photometric jitter")
-    g.add_argument("--asymmetric", type=float, default=0.0, metavar="P",
+    g.add_argument("--asymmetric", type=fraction, default=0.0, metavar="P",
                    help="probability that the right view gets its own colour jitter")
-    g.add_argument("--eraser", type=float, default=0.0, metavar="P",
+    g.add_argument("--eraser", type=fraction, default=0.0, metavar="P",
                    help="probability of occluding rectangles in the right view")
     g.add_argument("--scale", type=_scale_range, default=None, metavar="MIN,MAX",
                    help="random rescaling range, e.g. 0.8,1.2")
-    g.add_argument("--max-bad-samples", type=int, default=100,
+    g.add_argument("--max-bad-samples", type=non_negative_int, default=100,
                    help="stop when more unreadable samples were replaced (default 100)")
 
     g = p.add_argument_group("model")
     g.add_argument("--model", choices=MODEL_NAMES, default=None,
                    help="network (default: the checkpoint's, else gwcnet-gc)")
-    g.add_argument("--maxdisp", type=int, default=None,
+    g.add_argument("--maxdisp", type=maxdisp_value, default=None,
                    help="disparity range, a multiple of 16 (default: the checkpoint's, else 192)")
     g.add_argument("--impl", choices=IMPLS, default="fused",
                    help="cost-volume operators (default: %(default)s)")
-    g.add_argument("--base-channels", type=int, default=None,
+    g.add_argument("--base-channels", type=positive_int, default=None,
                    help="width of the 3D network (paper 32; reduced variants 16, 8, 4, 2)")
-    g.add_argument("--num-groups", type=int, default=None, help="correlation groups")
-    g.add_argument("--concat-channels", type=int, default=None,
+    g.add_argument("--num-groups", type=positive_int, default=None, help="correlation groups")
+    g.add_argument("--concat-channels", type=positive_int, default=None,
                    help="GwcNet-gc concatenation channels")
     g.add_argument("--loadckpt", default=None,
                    help="initial weights (fine-tuning, e.g. KITTI from Scene Flow); the "
                         "optimizer and schedule start fresh")
 
     g = p.add_argument_group("optimisation")
-    g.add_argument("--lr", type=float, default=1e-3, help="base learning rate (default 1e-3)")
+    g.add_argument("--lr", type=positive_float, default=1e-3,
+                   help="base learning rate (default 1e-3)")
     g.add_argument("--lrepochs", default="10,12,14,16:2",
                    help="epochs at which the lr is divided, and the divisor (default %(default)s;"
                         " KITTI fine-tuning: 200:10)")
-    g.add_argument("--epochs", type=int, default=16, help="epochs (default 16)")
-    g.add_argument("--batch-size", type=int, default=16,
+    g.add_argument("--epochs", type=positive_int, default=16, help="epochs (default 16)")
+    g.add_argument("--batch-size", type=positive_int, default=16,
                    help="global batch size, split over the processes (default 16)")
-    g.add_argument("--accum-steps", type=int, default=1,
+    g.add_argument("--accum-steps", type=positive_int, default=1,
                    help="split each process's batch into this many sequential micro-batches")
-    g.add_argument("--max-steps", "--steps", type=int, default=None,
+    g.add_argument("--max-steps", "--steps", type=positive_int, default=None,
                    help="stop after this many steps in total (checkpoint and summary written)")
     g.add_argument("--amp", choices=tuple(AMP_DTYPES), default="none",
                    help="autocast: bf16, or fp16 with a grad scaler (default: none)")
@@ -108,7 +110,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=1, help="seed of init, data order, augmentation")
     g.add_argument("--deterministic", action="store_true",
                    help="deterministic algorithms (slower on the GPU)")
-    g.add_argument("--max-nonfinite", type=int, default=20,
+    g.add_argument("--max-nonfinite", type=non_negative_int, default=20,
                    help="stop after more consecutive non-finite steps (default 20)")
     g.add_argument("--device", default="auto",
                    help="auto (CUDA if available), cpu, cuda or cuda:N")
@@ -116,25 +118,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("checkpoints and logging")
     g.add_argument("--resume", action="store_true",
                    help=f"continue from LOGDIR/{LATEST} if it exists")
-    g.add_argument("--save-every", type=int, default=1000,
+    g.add_argument("--save-every", type=positive_int, default=1000,
                    help="checkpoint every N steps, besides every epoch (default 1000)")
-    g.add_argument("--log-every", type=int, default=20,
+    g.add_argument("--log-every", type=positive_int, default=20,
                    help="TensorBoard scalars and a log line every N steps (default 20)")
-    g.add_argument("--image-every", type=int, default=500,
+    g.add_argument("--image-every", type=positive_int, default=500,
                    help="TensorBoard images every N steps (default 500)")
     g.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logging")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     g = p.add_argument_group("validation")
     g.add_argument("--no-val", action="store_true", help="no validation")
-    g.add_argument("--val-every", type=int, default=1,
+    g.add_argument("--val-every", type=positive_int, default=1,
                    help="validate every N epochs, and at the end (default 1)")
-    g.add_argument("--val-samples", type=int, default=None,
+    g.add_argument("--val-samples", type=positive_int, default=None,
                    help="synthetic validation scenes (default 32) / first N samples of a "
                         "validation list (default all)")
     g.add_argument("--val-size", default=None,
                    help="HxW of synthetic validation scenes (default: the crop)")
-    g.add_argument("--val-batch-size", type=int, default=4)
+    g.add_argument("--val-batch-size", type=positive_int, default=4)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -148,7 +150,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="gwcnet train")
+    p = ArgumentParser(prog="gwcnet train")
     add_arguments(p)
     return p.parse_args(argv)
 
@@ -158,8 +160,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 def run_training(args: argparse.Namespace) -> dict:
     """Set up the process (group), train, tear down; returns the summary."""
     rt = init_runtime(args.device)
-    logdir = Path(args.logdir)
-    logdir.mkdir(parents=True, exist_ok=True)
+    logdir = prepare_output_dir(args.logdir, "--logdir")
     if args.deterministic:
         torch.use_deterministic_algorithms(True, warn_only=True)
         torch.backends.cudnn.benchmark = False
@@ -167,23 +168,34 @@ def run_training(args: argparse.Namespace) -> dict:
         torch.backends.cudnn.benchmark = True  # fixed crop sizes: autotuning pays off
     try:
         with train_logging(logdir, rt):
-            summary = Trainer(args, rt).run()
+            trainer = Trainer(args, rt)
+            if trainer.finished:
+                if rt.is_main:
+                    log.info("nothing to do: the run in %s is at step %d, its last; "
+                             "summary.json and the checkpoints are unchanged", logdir,
+                             trainer.step)
+                return {"status": "finished_before", "step": trainer.step, "signal": None}
+            summary = trainer.run()
             if rt.is_main:
-                log.info("done (%s): step %d, %.3f steps/s, %.1f samples/s, peak memory %.2f "
-                         "GiB; summary in %s", summary["status"], summary["step"],
-                         summary["steps_per_s"], summary["samples_per_s"],
-                         summary["peak_memory_allocated_gib_max"], logdir / "summary.json")
+                log.info("done (%s): step %d, %s steps/s, %s samples/s, peak memory %.2f GiB "
+                         "(%s); summary in %s", summary["status"], summary["step"],
+                         _rate(summary["steps_per_s"], 3), _rate(summary["samples_per_s"], 1),
+                         summary["peak_memory_gib"], summary["peak_memory_kind"],
+                         logdir / "summary.json")
             return summary
     finally:
         shutdown(rt)
+
+
+def _rate(value: float | None, decimals: int) -> str:
+    return "n/a" if value is None else f"{value:.{decimals}f}"
 
 
 def main(args: argparse.Namespace) -> int:
     try:
         summary = run_training(args)
     except TrainingError as exc:
-        print(f"gwcnet train: error: {exc}", file=sys.stderr)
-        return 1
+        raise CommandError(str(exc), EXIT_FAILURE) from None
     if summary["status"] == "interrupted":
         # The shell's convention: 130 for SIGINT, 143 for SIGTERM (also when the signal went to
         # another process of a distributed run).

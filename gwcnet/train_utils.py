@@ -50,18 +50,40 @@ def learning_rate(base: float, epoch: int, milestones: list[int], factor: float)
 # ------------------------------------------------------------------------- stop request
 
 class StopRequest:
-    """SIGINT/SIGTERM handlers that ask the loop to stop after the current step (a second
-    SIGINT interrupts at once).  Installed only in the main thread; restored on exit."""
+    """SIGINT/SIGTERM handlers that ask the training loop to stop.
 
-    def __init__(self) -> None:
+    The loop sets ``step_in_progress`` (the number of the step running, None between steps)
+    and ``steps_done``, so that the message says exactly where the run stops: at the end of
+    the step in progress, or at once between steps.  In a distributed run all processes stop
+    after the same step: the one in progress or, between steps, the next.  A second SIGINT
+    raises KeyboardInterrupt at once.  Installed only in the main thread; restored on exit.
+    """
+
+    def __init__(self, distributed: bool = False) -> None:
         self.signum: int | None = None
+        self.step_in_progress: int | None = None
+        self.steps_done = 0
+        self.distributed = distributed
         self._previous: dict[int, object] = {}
+
+    def requested(self) -> bool:
+        """Whether a stop signal came."""
+        return self.signum is not None
 
     def _handle(self, signum, frame) -> None:
         if self.signum is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.signum = signum
-        log.warning("received %s: stopping after this step", signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if self.step_in_progress is not None:
+            log.warning("received %s during step %d: stopping when it ends (a second Ctrl-C "
+                        "stops at once, without saving it)", name, self.step_in_progress)
+        elif self.distributed:
+            log.warning("received %s after step %d: stopping after the next step", name,
+                        self.steps_done)
+        else:
+            log.warning("received %s after step %d, between steps: stopping now", name,
+                        self.steps_done)
 
     def __enter__(self) -> "StopRequest":
         if threading.current_thread() is threading.main_thread():

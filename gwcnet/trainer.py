@@ -13,7 +13,11 @@ Robustness:
   untouched); more than ``--max-nonfinite`` in a row stops the run;
 * unreadable samples are replaced by the next readable one, logged and counted; more than
   ``--max-bad-samples`` stops the run;
-* SIGINT/SIGTERM finish the current step, write a checkpoint and exit.
+* SIGINT/SIGTERM finish the step in progress (one process: a signal between steps stops at
+  once), write a checkpoint of that step and exit; a second SIGINT stops at once, saving
+  nothing (the last checkpoint stays).  A checkpoint is never written with non-finite
+  weights or optimizer state; temporary files left by a process killed while writing one are
+  removed when a run starts in the folder.
 
 Distributed: one process per GPU (NCCL) or CPU process (gloo); ``--batch-size`` is the global
 batch.  The loss is normalised by the valid pixel count of the *global* batch, so the loss and
@@ -34,6 +38,7 @@ import logging
 import math
 import os
 import random
+import signal
 import statistics
 import sys
 import time
@@ -46,18 +51,19 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from .checkpoint import Checkpoint, read_checkpoint, save_model
+from .checkpoint import Checkpoint, CheckpointError, model_from_checkpoint, read_checkpoint, \
+    save_model
 from .datasets import DEFAULT_PROTOCOL, SyntheticDataset, collate, open_dataset
 from .distributed import Runtime, all_gather_floats, all_reduce, barrier
-from .evaluate import (DEFAULT_SPLIT, default_workers, evaluate_dataset, json_safe,
-                       synthetic_config, write_json)
+from .evaluate import DEFAULT_SPLIT, default_workers, evaluate_dataset, synthetic_config
 from .metrics import MetricAverager
 from .model import LOSS_WEIGHTS, build_model, disparity_loss, resolve_variant
 from .sampler import ResumableSampler
 from .train_utils import (StopRequest, learning_rate, open_tensorboard, parse_lrepochs,
                           rng_state, set_rng_state)
 from .transforms import denormalize, parse_size, eval_transform, train_transform
-from .utils import autocast
+from .utils import Interrupted, autocast, json_safe, remove_stale_temporaries, temporary_path, \
+    write_json
 
 __all__ = ["TrainingError", "Trainer", "LATEST", "STEP_FIELDS"]
 
@@ -85,18 +91,22 @@ class Trainer:
         self.args, self.rt = args, rt
         self.logdir = Path(args.logdir)
         self.milestones, self.lr_factor = parse_lrepochs(args.lrepochs)
-        if args.batch_size % (rt.world_size * args.accum_steps):
-            raise ValueError(f"--batch-size {args.batch_size} must be divisible by the "
-                             f"{rt.world_size} processes x --accum-steps {args.accum_steps}")
-        for name in ("epochs", "save_every", "log_every", "image_every", "val_every",
-                     "accum_steps"):
+        for name in ("epochs", "batch_size", "save_every", "log_every", "image_every",
+                     "val_every", "accum_steps"):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, "
                                  f"got {getattr(args, name)}")
+        if args.batch_size % (rt.world_size * args.accum_steps):
+            raise ValueError(f"--batch-size {args.batch_size} must be divisible by the "
+                             f"{rt.world_size} processes x --accum-steps {args.accum_steps}")
         if args.sync_bn and rt.device.type != "cuda":
             raise ValueError("--sync-bn needs CUDA devices (SyncBatchNorm has no CPU kernel)")
         self.local_batch = args.batch_size // rt.world_size
         self.crop = parse_size(args.crop, "--crop")
+        if args.maxdisp is not None and args.maxdisp > self.crop[1]:
+            raise ValueError(f"--maxdisp {args.maxdisp} is wider than the training crop "
+                             f"{args.crop} ({self.crop[1]} px): it must not exceed the crop "
+                             f"width")
         self.epoch = 0  # current epoch
         self.batch_in_epoch = 0  # batches of it already done
         self.step = 0  # steps done in total
@@ -109,11 +119,33 @@ class Trainer:
         self.scaler = torch.amp.GradScaler(rt.device.type, enabled=args.amp == "fp16")
         if ckpt is not None:
             self._restore(ckpt)
+        self.total_steps = self._total_steps()
+        self.last_saved_step = self.step
+        if rt.is_main:
+            for path in remove_stale_temporaries(self.logdir):
+                log.warning("removed %s, left by a process killed while writing it", path)
         self._truncate_logs()
         self.bn_buffers = [b for b in self.net.buffers()]
         self.bn_snapshot = [b.detach().clone() for b in self.bn_buffers]
 
     # ------------------------------------------------------------------------ construction
+
+    def _total_steps(self) -> int:
+        """The step the run ends at; refuses limits below the step already reached."""
+        a = self.args
+        total = a.epochs * self.sampler.batches_per_epoch
+        limit = f"--epochs {a.epochs} ({total} steps)"
+        if a.max_steps is not None and a.max_steps < total:
+            total, limit = a.max_steps, f"--max-steps {a.max_steps}"
+        if self.step > total:
+            raise ValueError(f"--resume: {limit} is below step {self.step}, where the run in "
+                             f"{self.logdir} already is; pass a larger value")
+        return total
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run is already at its last step (a resumed finished run)."""
+        return self.step >= self.total_steps
 
     def _find_resume_checkpoint(self) -> Checkpoint | None:
         path = self.logdir / LATEST
@@ -140,7 +172,7 @@ class Trainer:
             name = a.model or "gwcnet-gc"
             variant = resolve_variant(name, a.base_channels or 32, a.num_groups,
                                       a.concat_channels)
-            return name, a.maxdisp or 192, variant
+            return name, 192 if a.maxdisp is None else a.maxdisp, variant
         wanted = {"model": (a.model, ckpt.name),
                   "base-channels": (a.base_channels, ckpt.variant.get("base_channels")),
                   "num-groups": (a.num_groups, ckpt.variant.get("num_groups")),
@@ -148,7 +180,7 @@ class Trainer:
         for flag, (given, stored) in wanted.items():
             if given is not None and stored is not None and given != stored:
                 raise ValueError(f"--{flag} {given} but checkpoint {ckpt.path} holds {stored}")
-        return ckpt.name, a.maxdisp or ckpt.maxdisp, ckpt.variant
+        return ckpt.name, ckpt.maxdisp if a.maxdisp is None else a.maxdisp, ckpt.variant
 
     def _build_model(self, ckpt: Checkpoint | None) -> None:
         a, rt = self.args, self.rt
@@ -161,9 +193,11 @@ class Trainer:
             source = read_checkpoint(a.loadckpt, map_location="cpu")
             log.info("initial weights from %s", a.loadckpt)
         name, maxdisp, variant = self._model_config(source)
-        model = build_model(name, maxdisp, a.impl, **variant)
-        if source is not None:
-            model.load_state_dict(source.state_dict)
+        if source is None:
+            model = build_model(name, maxdisp, a.impl, **variant)
+        else:
+            # The same checks as loading for inference: a file that does not fit is named.
+            model = model_from_checkpoint(source, a.impl, maxdisp)
         self.maxdisp = model.maxdisp
         model.to(rt.device)
         if a.sync_bn:
@@ -251,29 +285,34 @@ class Trainer:
             "args": self._args_record(),
             "world_size": self.rt.world_size,
         }
-        save_model(self.net, path, step=self.step, extra=extra)
+        try:
+            save_model(self.net, path, step=self.step, extra=extra)
+        except CheckpointError as exc:
+            raise TrainingError(f"step {self.step}: {exc}; the last good state is in "
+                                f"{self.logdir / LATEST} (step {self.last_saved_step})") from None
 
     def _checkpoint(self, epoch_end: bool) -> None:
-        self.last_saved_step = self.step
         if not self.rt.is_main:
+            self.last_saved_step = self.step
             return
         latest = self.logdir / LATEST
         if not epoch_end:
             self.save(latest)
+            self.last_saved_step = self.step
             return
         # The authors' per-epoch files, numbered by the epoch just finished; the latest is a
         # hard link to it (atomic rename of a link: no second write), or a copy where the file
         # system has no hard links.
         epoch_file = self.logdir / f"checkpoint_{self.epoch - 1:06d}.ckpt"
         self.save(epoch_file)
-        tmp = latest.with_name(f".{latest.name}.{os.getpid()}.link")
+        tmp = temporary_path(latest)
         try:
-            tmp.unlink(missing_ok=True)
             os.link(epoch_file, tmp)
         except OSError:
             self.save(latest)
         else:
             os.replace(tmp, latest)
+        self.last_saved_step = self.step
 
     # -------------------------------------------------------------------------- step log
 
@@ -311,8 +350,13 @@ class Trainer:
                           pin_memory=self.rt.device.type == "cuda",
                           persistent_workers=self.workers > 0)
 
-    def train_step(self, batch: dict, stop_requested: bool) -> dict:
+    def train_step(self, batch: dict, stop_requested) -> dict:
         """One optimizer step on this process's part of a global batch.
+
+        ``stop_requested()`` says whether this process received a stop signal; it is asked
+        before the forward and after the backward, and the answers of all processes are
+        combined in the step's two collectives, so that every process stops after the same
+        step.
 
         Returns ``{"losses": [total, out0..out3] over the global batch, "grad_norm",
         "skipped": bool, "stop": bool (some process asked to stop), "bad": global count of
@@ -327,7 +371,7 @@ class Trainer:
         # One collective before the forward: the global valid-pixel count (to normalise the
         # loss as one process would), stop requests and bad samples (to stop all together).
         # Kept on the device: reading them here would stall the GPU before the forward.
-        head = torch.tensor([0.0, float(stop_requested), float(len(batch["bad"]))],
+        head = torch.tensor([0.0, float(stop_requested()), float(len(batch["bad"]))],
                             dtype=torch.float64, device=dev)
         head[0] = valid.sum()
         all_reduce(head, rt)
@@ -353,15 +397,19 @@ class Trainer:
                 loss = (per_output.double() * weights).sum() * scale
                 self.scaler.scale(loss).backward()
             sums += per_output.detach().double()
-        tail = torch.cat([sums, (~torch.isfinite(sums).all()).double().view(1)])
+        # A signal that came during this step's forward/backward stops the run after it.
+        tail = torch.cat([sums, (~torch.isfinite(sums).all()).double().view(1),
+                          torch.tensor([float(stop_requested())], dtype=torch.float64,
+                                       device=dev)])
         all_reduce(tail, rt)
         if self.scaler.is_enabled():
             self.scaler.unscale_(self.optimizer)
         grads = [p.grad for p in self.model.parameters() if p.grad is not None]
         norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=dev)
         # The one host synchronisation of the step.
-        count, stop, bad, *values, grad_norm = torch.cat(
+        count, stop, bad, *values, late_stop, grad_norm = torch.cat(
             [head, tail, norm.double().view(1)]).tolist()
+        stop += late_stop
         losses = [v / max(count, 1.0) for v in values[:-1]]
         total = sum(w * v for w, v in zip(LOSS_WEIGHTS, losses))
         finite_loss = values[-1] == 0 and math.isfinite(total)
@@ -477,21 +525,33 @@ class Trainer:
         """Train to ``--epochs`` / ``--max-steps`` or a stop request; validate at the end;
         write (rank 0) and return the summary."""
         a, rt = self.args, self.rt
-        total_steps = a.epochs * self.sampler.batches_per_epoch
-        if a.max_steps is not None:
-            total_steps = min(total_steps, a.max_steps)
+        total_steps = self.total_steps
         if rt.device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(rt.device)
         self.last_saved_step = self.step
-        with _RunLog(self, total_steps) as record, StopRequest() as stop_request:
+        with _RunLog(self, total_steps) as record, StopRequest(rt.distributed) as stop_request:
             log.info("training %s (%s, maxdisp %d, impl %s, amp %s) on %s x %d, global batch "
                      "%d, %d steps/epoch, %d workers/process", self.net.name, self.net.variant,
                      self.maxdisp, a.impl, a.amp, rt.device, rt.world_size, a.batch_size,
                      self.sampler.batches_per_epoch, self.workers)
             wall0 = time.perf_counter()
-            status = self._train(total_steps, record, stop_request)
-            if self.last_saved_step != self.step:
-                self._checkpoint(epoch_end=False)
+            stop_request.steps_done = self.step
+            try:
+                status = self._train(total_steps, record, stop_request)
+                if self.last_saved_step != self.step:
+                    self._checkpoint(epoch_end=False)
+            except KeyboardInterrupt:
+                # The second SIGINT: whatever was under way (a step, a checkpoint write) is
+                # dropped; the checkpoint on disk is the last complete one.
+                latest = self.logdir / LATEST
+                kept = (f"the last checkpoint is {latest} (step {self.last_saved_step})"
+                        if latest.is_file() else "no checkpoint was written")
+                raise Interrupted(signal.SIGINT, f"second SIGINT: stopped at once with "
+                                  f"{self.step} step(s) done; {kept}") from None
+            if status == "interrupted":
+                log.warning("stopped by %s after step %d; checkpoint %s (step %d)",
+                            signal.Signals(stop_request.signum or signal.SIGTERM).name,
+                            self.step, self.logdir / LATEST, self.step)
             train_wall = time.perf_counter() - wall0
             peaks = self._peak_memory()
             validation = self.validate(record.tb) if status != "interrupted" else None
@@ -525,9 +585,14 @@ class Trainer:
         self.sampler.set_epoch(self.epoch, self.batch_in_epoch)
         t_data = time.perf_counter()
         for batch in loader:
+            if stop_request.signum is not None and not self.rt.distributed:
+                return True  # the signal came between steps: stop at once
+            stop_request.step_in_progress = self.step + 1
             t_step = time.perf_counter()
-            result = self.train_step(batch, stop_request.signum is not None)
+            result = self.train_step(batch, stop_request.requested)
             self.step += 1
+            stop_request.steps_done = self.step
+            stop_request.step_in_progress = None
             self.batch_in_epoch += 1
             self._after_step(batch, result, lr, t_data, t_step, record)
             # Agreed by all processes (see train_step), so all stop at one step.
@@ -574,20 +639,23 @@ class Trainer:
         if self.epoch % a.val_every == 0 and self.epoch < a.epochs and self.step < total_steps:
             self.validate(tb)
 
-    def _peak_memory(self) -> tuple[list[float], list[float]]:
-        """Peak allocated and reserved CUDA memory of every process (0 on the CPU)."""
+    def _peak_memory(self) -> tuple[list[float], list[float], list[float]]:
+        """Peak allocated and reserved CUDA memory (0 on the CPU) and peak resident memory
+        (RSS; NaN where the platform does not tell) of every process."""
         dev = self.rt.device
         cuda = dev.type == "cuda"
         peak = torch.cuda.max_memory_allocated(dev) if cuda else 0
         peak_reserved = torch.cuda.max_memory_reserved(dev) if cuda else 0
         return (all_gather_floats(float(peak), self.rt),
-                all_gather_floats(float(peak_reserved), self.rt))
+                all_gather_floats(float(peak_reserved), self.rt),
+                all_gather_floats(_peak_rss_bytes(), self.rt))
 
     def _summary(self, status: str, record: "_RunLog", wall: float,
-                 memory: tuple[list[float], list[float]], validation: dict | None) -> dict:
+                 memory: tuple[list[float], list[float], list[float]],
+                 validation: dict | None) -> dict:
         a, rt = self.args, self.rt
         step_times, data_times, losses = record.step_times, record.data_times, record.losses
-        peaks, peaks_reserved = memory
+        peaks, peaks_reserved, peaks_rss = memory
         n = len(step_times)
         # The first steps pay for warm-up (allocator, cuDNN autotuning, worker start-up).
         warm = min(10, n // 5)
@@ -595,9 +663,9 @@ class Trainer:
         steady_d = data_times[warm:]
 
         def rate(times):
-            total = sum(times)
-            return (len(times) / total if total > 0 else math.nan,
-                    len(times) * a.batch_size / total if total > 0 else math.nan)
+            total = sum(times)  # None (null in JSON) without steps
+            return (len(times) / total if total > 0 else None,
+                    len(times) * a.batch_size / total if total > 0 else None)
 
         steps_s, samples_s = rate(steady_t)
         all_steps_s, all_samples_s = rate(step_times)
@@ -620,6 +688,12 @@ class Trainer:
             "peak_memory_allocated_bytes": [int(p) for p in peaks],
             "peak_memory_reserved_bytes": [int(p) for p in peaks_reserved],
             "peak_memory_allocated_gib_max": max(peaks) / 2 ** 30,
+            "peak_rss_bytes": [int(p) if math.isfinite(p) else None for p in peaks_rss],
+            # What the run reports: CUDA memory allocated on a GPU, resident memory on the CPU.
+            "peak_memory_gib": (max(peaks) if rt.device.type == "cuda"
+                                else max(peaks_rss)) / 2 ** 30,
+            "peak_memory_kind": ("CUDA allocated" if rt.device.type == "cuda"
+                                 else "process RSS"),
             "first_losses": losses[:20],
             "final_loss": losses[-1] if losses else None,
             "mean_loss_last_10": statistics.fmean(losses[-10:]) if losses else None,
@@ -630,6 +704,16 @@ class Trainer:
             "checkpoint": str(self.logdir / LATEST),
             "steps_csv": str(self.step_log_path),
         }
+
+
+def _peak_rss_bytes() -> float:
+    """This process's peak resident set size in bytes (NaN where unknown, e.g. Windows)."""
+    try:
+        import resource
+    except ImportError:
+        return math.nan
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return float(peak if sys.platform == "darwin" else peak * 1024)  # macOS: bytes; Linux: KiB
 
 
 class _RunLog:

@@ -5,23 +5,22 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 
-from gwcnet import read_checkpoint, train, trainer
+from cli_helpers import start
+from gwcnet import cli, read_checkpoint, train, trainer
 from gwcnet.model import LOSS_WEIGHTS
 from gwcnet.train_utils import learning_rate, parse_lrepochs
 
 # A tiny network on tiny crops: a step takes a fraction of a second on the CPU.
 TINY = ["--crop", "32x64", "--maxdisp", "16", "--model", "gwcnet-g", "--base-channels", "2",
         "--impl", "reference", "--no-progress", "--device", "cpu"]
-REPO = Path(__file__).resolve().parents[1]
 
 
 def run(tmp_path: Path, name: str, *extra: str) -> dict:
@@ -171,12 +170,12 @@ def test_nonfinite_loss_skips_the_step(tmp_path, monkeypatch):
 def test_nonfinite_limit_message(tmp_path, monkeypatch, capsys):
     real_loss = trainer.disparity_loss
     monkeypatch.setattr(trainer, "disparity_loss", lambda *a: real_loss(*a) * float("inf"))
-    args = train.parse_args(["--logdir", str(tmp_path / "nan"), *TINY, "--batch-size", "1",
-                             "--synthetic-size", "4", "--no-val", "--no-tensorboard",
-                             "--max-steps", "5", "--max-nonfinite", "1"])
-    assert train.main(args) == 1
-    err = capsys.readouterr().err
-    assert "2 consecutive steps had a non-finite loss" in err and "--max-nonfinite 1" in err
+    assert cli.main(["train", "--logdir", str(tmp_path / "nan"), *TINY, "--batch-size", "1",
+                     "--synthetic-size", "4", "--no-val", "--no-tensorboard", "--max-steps",
+                     "5", "--max-nonfinite", "1"]) == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("gwcnet train: error: 2 consecutive steps had a non-finite loss")
+    assert "--max-nonfinite 1" in last
     assert len(steps_csv(tmp_path / "nan")) == 2
 
 
@@ -208,32 +207,83 @@ def test_finetune_from_checkpoint_and_argument_errors(tmp_path):
         run(tmp_path, "bad", "--crop", "30x64")
 
 
-def test_sigterm_checkpoints_and_exits(tmp_path):
-    """A real process gets SIGTERM mid-run: it finishes the step, writes its checkpoint at that
-    step and exits with 143."""
+def _start_training(tmp_path: Path, logdir: Path, *extra: str):
+    """``python -m gwcnet train`` in the background, its output collected as it comes."""
+    return start(["train", "--logdir", logdir, *TINY, "--batch-size", "1", "--synthetic-size",
+                  "50", "--no-val", "--no-tensorboard", *extra], tmp_path)
+
+
+def test_sigterm_stops_after_the_step_in_progress(tmp_path):
+    """A real process gets SIGTERM mid-run: it finishes the step in progress (or, between
+    steps, stops at once), as its message says -- not one step later --, writes the checkpoint
+    of that step and exits with 143."""
     logdir = tmp_path / "sig"
-    cmd = [sys.executable, "-m", "gwcnet", "train", "--logdir", str(logdir), *TINY,
-           "--batch-size", "1", "--synthetic-size", "50", "--no-val", "--no-tensorboard",
-           "--save-every", "1000"]
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            if (logdir / "steps.csv").is_file() and len(steps_csv(logdir)) >= 1:
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("training did not start")
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 143, out.decode()[-2000:]
-    done = len(steps_csv(logdir))
-    assert read_checkpoint(logdir / trainer.LATEST).step == done
+    run = _start_training(tmp_path, logdir, "--save-every", "1000")
+    run.wait_until(lambda: (logdir / "steps.csv").is_file() and len(steps_csv(logdir)) >= 1,
+                   "the first step")
+    run.proc.send_signal(signal.SIGTERM)
+    result = run.finish()
+    out = result.stderr
+    assert result.code == 143 and "Traceback" not in out, out[-3000:]
+    said = re.search(r"received SIGTERM (?:during step (\d+): stopping when it ends|after step "
+                     r"(\d+), between steps: stopping now)", out)
+    assert said, out[-3000:]
+    step = int(said[1] or said[2])
+    assert f"stopped by SIGTERM after step {step}; checkpoint" in out
+    assert read_checkpoint(logdir / trainer.LATEST).step == step == len(steps_csv(logdir))
     assert json.loads((logdir / "summary.json").read_text())["status"] == "interrupted"
+
+
+def test_a_second_ctrl_c_stops_at_once_without_a_traceback(tmp_path):
+    """The first Ctrl-C asks for a stop after the step; a second one stops at once (once a
+    traceback): status 130, one line saying what is on disk, no temporary file left."""
+    logdir = tmp_path / "twice"
+    run = _start_training(tmp_path, logdir, "--save-every", "1")
+    run.wait_until(lambda: (logdir / "steps.csv").is_file() and len(steps_csv(logdir)) >= 1,
+                   "the first step")
+    run.proc.send_signal(signal.SIGINT)
+    run.wait_until(lambda: any("received SIGINT" in line for line in run.stderr),
+                   "the first Ctrl-C was taken")
+    run.proc.send_signal(signal.SIGINT)
+    result = run.finish()
+    out = result.stderr
+    assert result.code == 130 and "Traceback" not in out, out[-3000:]
+    last = out.strip().splitlines()[-1]
+    # Almost always the second Ctrl-C lands in the step or the checkpoint write; on a machine
+    # fast enough, the orderly stop may be (nearly) over.
+    assert "done (interrupted)" in last or last.startswith(
+        "gwcnet train: interrupted by SIGINT: "), last
+    if "second SIGINT" in last:
+        assert re.fullmatch(r"gwcnet train: interrupted by SIGINT: second SIGINT: stopped at "
+                            r"once with \d+ step\(s\) done; (the last checkpoint is .* \(step "
+                            r"\d+\)|no checkpoint was written)", last), last
+    if (logdir / trainer.LATEST).is_file():
+        assert read_checkpoint(logdir / trainer.LATEST).step >= 1
+    assert not list(logdir.glob(".*.tmp"))
+
+
+def test_weights_that_became_non_finite_are_never_saved(tmp_path, monkeypatch, capsys):
+    """A step that leaves NaN weights (not caught by the non-finite loss and gradient checks)
+    ends the run with status 1 and keeps the last good checkpoint."""
+    real_step = trainer.Trainer.train_step
+
+    def poisoning(self, batch, stop):
+        result = real_step(self, batch, stop)
+        if self.step == 1:  # in the second step
+            with torch.no_grad():
+                next(self.net.parameters()).fill_(float("nan"))
+        return result
+
+    monkeypatch.setattr(trainer.Trainer, "train_step", poisoning)
+    logdir = tmp_path / "nan"
+    rc = cli.main(["train", "--logdir", str(logdir), *TINY, *RESUME, "--max-steps", "3",
+                   "--save-every", "1"])
+    assert rc == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith(f"gwcnet train: error: step 2: refusing to write checkpoint "
+                           f"{logdir / trainer.LATEST}: 1 tensor(s) hold NaN or inf"), last
+    assert last.endswith(f"the last good state is in {logdir / trainer.LATEST} (step 1)")
+    assert read_checkpoint(logdir / trainer.LATEST).step == 1
 
 
 def test_new_run_refuses_a_used_logdir(tmp_path):
