@@ -22,6 +22,7 @@ training loop, in the main process, can log and count them (and stop when there 
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Sequence
@@ -51,6 +52,8 @@ DATASETS = ("synthetic",) + LIST_DATASETS
 DEFAULT_PROTOCOL = {"synthetic": "pad16", "sceneflow": "sceneflow", "kitti2015": "kitti",
                     "kitti2012": "kitti", "middlebury": "pad16"}
 ON_ERROR = ("raise", "replace", "skip")
+
+log = logging.getLogger(__name__)
 
 
 class SampleError(RuntimeError):
@@ -295,7 +298,12 @@ def open_dataset(name: str, *, root: str | os.PathLike | None = None,
     if list_file is not None:
         entries = read_list(list_file)
     else:
-        entries = discover(name, root, split, pass_=pass_, gt=gt, resolution=resolution)
+        incomplete: list[str] = []
+        entries = discover(name, root, split, pass_=pass_, gt=gt, resolution=resolution,
+                           incomplete=incomplete)
+        if incomplete:
+            log.warning("%s %s: left out %d incomplete sample(s) with missing files, e.g. %s",
+                        name, split, len(incomplete), incomplete[0])
         if not entries:
             raise FileNotFoundError(f"no {name} samples for split {split!r} under {root}")
     return ListDataset(root, entries, transform, seed, on_error, calib=name == "middlebury")

@@ -12,7 +12,11 @@ the authors' splits; :func:`make_lists` (``gwcnet make-lists``) writes them as l
   authors' 180 / 20 (2015) and 180 / 14 (2012) train / val splits, and the test sets (no
   ground truth).
 * ``middlebury``: MiddEval3 (``training{Q,H,F}/<scene>/im0.png, im1.png, disp0GT.pfm``) or the
-  2014 layout (``<scene>-perfect/im0.png, im1.png, disp0.pfm``).
+  2014 layout (``<scene>-perfect/im0.png, im1.png, disp0.pfm``); every scene has ``calib.txt``.
+
+Discovery lists only complete samples: a sample one of whose files is missing (the right view,
+the ground truth of a split that has it, a Middlebury ``calib.txt``) is left out, and named in
+the list passed as ``incomplete`` (``gwcnet make-lists`` reports their number and the first).
 """
 
 from __future__ import annotations
@@ -102,8 +106,18 @@ def _rel(path: Path, root: Path) -> str:
     return path.relative_to(root).as_posix()
 
 
+def _missing(paths: Sequence[Path], root: Path) -> list[str]:
+    return [_rel(p, root) for p in paths if not p.is_file()]
+
+
+def _note(incomplete: list[str] | None, sample: str, missing: list[str]) -> None:
+    if incomplete is not None:
+        incomplete.append(f"{sample}: missing {', '.join(missing)}")
+
+
 def discover_sceneflow(root: str | os.PathLike, pass_: str = "finalpass",
-                       split: str = "train") -> list[ListEntry]:
+                       split: str = "train", incomplete: list[str] | None = None
+                       ) -> list[ListEntry]:
     """Scene Flow samples in the authors' merged layout.
 
     ``ROOT/frames_<pass>/<sequence path>/left/NNNN.png`` with ``.../right/NNNN.png`` and
@@ -128,8 +142,11 @@ def discover_sceneflow(root: str | os.PathLike, pass_: str = "finalpass",
             continue
         right = left.parent.parent / "right" / left.name
         disp = root / "disparity" / seq / "left" / (left.stem + ".pfm")
-        if right.is_file() and disp.is_file():
-            entries.append(ListEntry(_rel(left, root), _rel(right, root), _rel(disp, root)))
+        missing = _missing([right, disp], root)
+        if missing:
+            _note(incomplete, _rel(left, root), missing)
+            continue
+        entries.append(ListEntry(_rel(left, root), _rel(right, root), _rel(disp, root)))
     return entries
 
 
@@ -141,7 +158,7 @@ _KITTI_LAYOUT = {
 
 
 def discover_kitti(root: str | os.PathLike, year: int = 2015, split: str = "train",
-                   gt: str = "occ") -> list[ListEntry]:
+                   gt: str = "occ", incomplete: list[str] | None = None) -> list[ListEntry]:
     """KITTI stereo samples (frame ``_10`` of each pair).
 
     ``split``: ``"train"`` / ``"val"`` (the authors' 180 / 20 for 2015, 180 / 14 for 2012),
@@ -167,9 +184,14 @@ def discover_kitti(root: str | os.PathLike, year: int = 2015, split: str = "trai
         image_id = int(left.name.split("_")[0])
         if (split == "train" and image_id in val) or (split == "val" and image_id not in val):
             continue
-        right = f"{sub}/{right_dir}/{left.name}"
-        disp = None if split == "test" else f"{sub}/{gt_dirs[gt]}/{left.name}"
-        entries.append(ListEntry(_rel(left, root), right, disp))
+        right = root / sub / right_dir / left.name
+        disp = None if split == "test" else root / sub / gt_dirs[gt] / left.name
+        missing = _missing([right] + ([disp] if disp is not None else []), root)
+        if missing:
+            _note(incomplete, _rel(left, root), missing)
+            continue
+        entries.append(ListEntry(_rel(left, root), _rel(right, root),
+                                 None if disp is None else _rel(disp, root)))
     return entries
 
 
@@ -187,11 +209,13 @@ def _middlebury_root(root: Path) -> tuple[Path, str]:
 
 
 def discover_middlebury(root: str | os.PathLike, split: str = "training",
-                        resolution: str = "Q") -> list[ListEntry]:
+                        resolution: str = "Q", incomplete: list[str] | None = None
+                        ) -> list[ListEntry]:
     """Middlebury scenes: MiddEval3 ``training<res>``/``test<res>`` (``resolution`` Q, H or F;
-    ground truth ``disp0GT.pfm``), or the 2014 layout (every ``<scene>/`` folder with
-    ``im0.png``; ground truth ``disp0.pfm``).  ``"training"`` keeps the scenes with ground
-    truth, ``"test"`` those without (the 2014 layout usually has none)."""
+    ground truth ``disp0GT.pfm``), or the 2014 layout (every ``<scene>/`` folder; ground truth
+    ``disp0.pfm``); a scene needs ``im0.png``, ``im1.png`` and ``calib.txt``.  ``"training"``
+    keeps the scenes with ground truth, ``"test"`` those without (the 2014 layout usually has
+    none)."""
     if split not in ("training", "test"):
         raise ValueError(f"split must be 'training' or 'test', got {split!r}")
     if resolution not in ("Q", "H", "F"):
@@ -206,10 +230,12 @@ def discover_middlebury(root: str | os.PathLike, split: str = "training",
         gt_name = "disp0.pfm"
     entries = []
     for scene in scenes:
-        if not ((scene / "im0.png").is_file() and (scene / "im1.png").is_file()):
-            continue
         gt = scene / gt_name if (scene / gt_name).is_file() else None
         if (gt is None) != (split == "test"):
+            continue
+        missing = _missing([scene / "im0.png", scene / "im1.png", scene / "calib.txt"], root)
+        if missing:
+            _note(incomplete, _rel(scene, root), missing)
             continue
         entries.append(ListEntry(_rel(scene / "im0.png", root), _rel(scene / "im1.png", root),
                                  None if gt is None else _rel(gt, root)))
@@ -217,18 +243,21 @@ def discover_middlebury(root: str | os.PathLike, split: str = "training",
 
 
 def discover(name: str, root: str | os.PathLike, split: str, *, pass_: str = "finalpass",
-             gt: str = "occ", resolution: str = "Q") -> list[ListEntry]:
+             gt: str = "occ", resolution: str = "Q", incomplete: list[str] | None = None
+             ) -> list[ListEntry]:
     """Samples of data set ``name`` (see :data:`LIST_DATASETS`) and ``split`` found under ``root``.
 
     Splits: sceneflow ``train``/``test``; kitti ``train``/``val``/``trainval``/``test``;
-    middlebury ``train`` (= ``training``)/``test``.
+    middlebury ``train`` (= ``training``)/``test``.  Samples with a missing file are left out
+    and described in ``incomplete`` (if given).
     """
     if name == "sceneflow":
-        return discover_sceneflow(root, pass_, split)
+        return discover_sceneflow(root, pass_, split, incomplete)
     if name in ("kitti2015", "kitti2012"):
-        return discover_kitti(root, int(name[-4:]), split, gt)
+        return discover_kitti(root, int(name[-4:]), split, gt, incomplete)
     if name == "middlebury":
-        return discover_middlebury(root, "training" if split == "train" else split, resolution)
+        return discover_middlebury(root, "training" if split == "train" else split, resolution,
+                                   incomplete)
     raise ValueError(f"cannot discover data set {name!r}; expected one of {LIST_DATASETS}")
 
 
@@ -249,10 +278,11 @@ def _list_plan(name: str, pass_: str, gt: str, resolution: str) -> dict[str, str
 
 
 def make_lists(name: str, root: str | os.PathLike, out_dir: str | os.PathLike, *,
-               pass_: str = "finalpass", gt: str = "occ", resolution: str = "Q"
-               ) -> dict[str, int]:
+               pass_: str = "finalpass", gt: str = "occ", resolution: str = "Q",
+               incomplete: list[str] | None = None) -> dict[str, int]:
     """Discover every split of data set ``name`` under ``root`` and write its list files to
-    ``out_dir`` (paths relative to ``root``).  Splits whose folders are absent are left out.
+    ``out_dir`` (paths relative to ``root``).  Splits whose folders are absent are left out;
+    so are samples with a missing file, each described once in ``incomplete`` (if given).
 
     Returns ``{written file path: number of samples}``.
 
@@ -261,19 +291,27 @@ def make_lists(name: str, root: str | os.PathLike, out_dir: str | os.PathLike, *
     """
     written: dict[str, int] = {}
     problems = []
+    skipped: dict[str, None] = {}  # ordered set: splits overlap (trainval)
     for filename, split in _list_plan(name, pass_, gt, resolution).items():
+        found: list[str] = []
         try:
-            entries = discover(name, root, split, pass_=pass_, gt=gt, resolution=resolution)
+            entries = discover(name, root, split, pass_=pass_, gt=gt, resolution=resolution,
+                               incomplete=found)
         except FileNotFoundError as exc:
             problems.append(str(exc))
             continue
+        skipped.update(dict.fromkeys(found))
         if not entries:
             continue
         target = Path(out_dir) / filename
         write_list(target, entries)
         written[str(target)] = len(entries)
+    if incomplete is not None:
+        incomplete.extend(skipped)
     if not written:
-        detail = "; ".join(dict.fromkeys(problems)) or "no sample in the expected folders"
+        detail = "; ".join(dict.fromkeys(problems)) or "no complete sample in the expected folders"
+        if skipped:
+            detail += f" ({len(skipped)} incomplete, e.g. {next(iter(skipped))})"
         raise FileNotFoundError(f"no {name} data found under {root}: {detail}")
     return written
 
@@ -308,12 +346,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    try:
-        written = make_lists(args.dataset, args.root, args.out, pass_=args.pass_, gt=args.gt,
-                             resolution=args.resolution)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"gwcnet make-lists: error: {exc}", file=sys.stderr)
-        return 2
+    from .cli import prepare_output_dir  # here: the cli module needs torch, lists do not
+
+    if not Path(args.root).is_dir():
+        raise FileNotFoundError(f"data set root folder {args.root} not found")
+    prepare_output_dir(args.out, "--out")
+    incomplete: list[str] = []
+    written = make_lists(args.dataset, args.root, args.out, pass_=args.pass_, gt=args.gt,
+                         resolution=args.resolution, incomplete=incomplete)
     for path, count in written.items():
         print(f"{path}: {count} samples")
+    if incomplete:
+        print(f"gwcnet make-lists: warning: left out {len(incomplete)} incomplete sample(s) "
+              f"with missing files, e.g. {incomplete[0]}", file=sys.stderr)
     return 0

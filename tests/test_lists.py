@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +9,10 @@ import pytest
 import torch
 
 from data_trees import make_kitti_tree, make_middlebury_tree, make_sceneflow_tree
+from gwcnet import cli
 from gwcnet import io as gio
 from gwcnet.datasets import ListDataset
-from gwcnet.lists import (KITTI2012_VAL, KITTI2015_VAL, ListEntry, add_parser, discover_kitti,
+from gwcnet.lists import (KITTI2012_VAL, KITTI2015_VAL, ListEntry, discover_kitti,
                           discover_middlebury, discover_sceneflow, read_list, write_list)
 
 
@@ -91,18 +91,42 @@ def test_middlebury_layouts(tmp_path, layout):
     assert [e.disp for e in test] == ([None] if layout == "eval3" else [])
 
 
+def test_discovery_leaves_out_and_names_incomplete_samples(tmp_path):
+    kitti = tmp_path / "kitti"
+    make_kitti_tree(kitti, 2015, train_ids=(0, 2, 3), test_ids=(0, 1))
+    (kitti / "training" / "image_3" / "000002_10.png").unlink()
+    (kitti / "training" / "disp_occ_0" / "000003_10.png").unlink()
+    (kitti / "testing" / "image_3" / "000001_10.png").unlink()
+    incomplete: list[str] = []
+    train = discover_kitti(kitti, 2015, "train", incomplete=incomplete)
+    assert [Path(e.left).name for e in train] == ["000000_10.png"]
+    assert incomplete == [
+        "training/image_2/000002_10.png: missing training/image_3/000002_10.png",
+        "training/image_2/000003_10.png: missing training/disp_occ_0/000003_10.png"]
+    incomplete.clear()
+    test = discover_kitti(kitti, 2015, "test", incomplete=incomplete)
+    assert [Path(e.left).name for e in test] == ["000000_10.png"]  # no ground truth needed
+    assert incomplete == ["testing/image_2/000001_10.png: missing testing/image_3/000001_10.png"]
+    assert len(discover_kitti(kitti, 2015, "train")) == 1  # without the list, as before
+
+    midd = tmp_path / "MiddEval3"
+    make_middlebury_tree(midd, "eval3")
+    (midd / "trainingQ" / "Motorcycle" / "calib.txt").unlink()
+    incomplete.clear()
+    train = discover_middlebury(midd, "training", "Q", incomplete=incomplete)
+    assert [e.left for e in train] == ["trainingQ/Adirondack/im0.png"]
+    assert incomplete == ["trainingQ/Motorcycle: missing trainingQ/Motorcycle/calib.txt"]
+
+
 def test_make_lists_command(tmp_path, capsys):
     make_kitti_tree(tmp_path / "kitti", 2015)
-    parser = argparse.ArgumentParser()
-    sub = parser.add_subparsers()
-    add_parser(sub)
-    args = parser.parse_args(["make-lists", "kitti2015", str(tmp_path / "kitti"), "-o",
-                              str(tmp_path / "lists")])
-    assert args.func(args) == 0
+    assert cli.main(["make-lists", "kitti2015", str(tmp_path / "kitti"), "-o",
+                     str(tmp_path / "lists")]) == 0
     out = capsys.readouterr().out
     assert "kitti15_train.txt: 2 samples" in out and "kitti15_test.txt: 2 samples" in out
     val = read_list(tmp_path / "lists" / "kitti15_val.txt")
     assert val == discover_kitti(tmp_path / "kitti", 2015, "val")
-    args = parser.parse_args(["make-lists", "sceneflow", str(tmp_path / "empty")])
-    assert args.func(args) == 2
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["make-lists", "sceneflow", str(tmp_path / "empty"), "-o",
+                     str(tmp_path / "lists2")]) == 2
     assert "frames_finalpass" in capsys.readouterr().err
