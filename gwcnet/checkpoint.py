@@ -262,7 +262,7 @@ def _describe(places: List[str]) -> str:
     shown = ", ".join(places[:_MAX_KEYS_IN_MESSAGE])
     more = f" and {len(places) - _MAX_KEYS_IN_MESSAGE} more" if (
         len(places) > _MAX_KEYS_IN_MESSAGE) else ""
-    return f"{len(places)} tensor(s) hold NaN or inf: {shown}{more}"
+    return f"{len(places)} tensor(s) hold non-finite values (NaN or inf): {shown}{more}"
 
 
 def _is_gwcnet_state_dict(state_dict: Mapping[str, Tensor]) -> bool:

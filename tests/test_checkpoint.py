@@ -306,12 +306,12 @@ def test_files_without_checksum_still_load_but_not_with_non_finite_values(tmp_pa
     obj["state_dict"]["dres0.0.0.weight"][0, 0, 0, 0, 0] = float("inf")
     torch.save(obj, path)
     with pytest.raises(CheckpointError, match=re.escape(
-            f"checkpoint {path} is unusable: 1 tensor(s) hold NaN or inf: "
+            f"checkpoint {path} is unusable: 1 tensor(s) hold non-finite values (NaN or inf): "
             f"state_dict['dres0.0.0.weight']")):
         gwcnet.load_model(path, impl="reference")
     authors = tmp_path / "authors.ckpt"
     torch.save({"model": obj["state_dict"]}, authors)
-    with pytest.raises(CheckpointError, match="hold NaN or inf"):
+    with pytest.raises(CheckpointError, match="hold non-finite values"):
         read_checkpoint(authors)
 
 
@@ -322,7 +322,7 @@ def test_non_finite_weights_or_optimizer_state_are_not_saved(tmp_path):
     with torch.no_grad():
         model.dres0[0][0].weight[0, 0, 0, 0, 0] = float("nan")
     with pytest.raises(CheckpointError, match=re.escape(
-            f"refusing to write checkpoint {path}: 1 tensor(s) hold NaN or inf: "
+            f"refusing to write checkpoint {path}: 1 tensor(s) hold non-finite values (NaN or inf): "
             f"state_dict['dres0.0.0.weight']")):
         gwcnet.save_model(model, path, step=2)
     assert path.read_bytes() == good  # the earlier file is untouched

@@ -242,8 +242,8 @@ def test_checkpoints_that_are_not_gwcnet_or_are_damaged(files, tmp_path):
                  f"network's",
         "damaged": f"checkpoint {files['damaged']} is damaged: its tensors do not match the "
                    f"sha256 stored in it",
-        "nonfinite": f"checkpoint {files['nonfinite']} is unusable: 1 tensor(s) hold NaN or "
-                     f"inf: state_dict['dres0.0.0.weight']",
+        "nonfinite": f"checkpoint {files['nonfinite']} is unusable: 1 tensor(s) hold "
+                     f"non-finite values (NaN or inf): state_dict['dres0.0.0.weight']",
         "misfit": f"checkpoint {files['misfit']} does not fit gwcnet-gc",
     }
     pair = ["--left", files["left"], "--right", files["right"]]

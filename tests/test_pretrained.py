@@ -9,6 +9,7 @@ that nothing here depends on whether weights ship.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -189,9 +190,11 @@ def test_export_refuses_bad_checkpoints(tmp_path, empty_registry):
     gwcnet.save_model(model, big)
     result = _export(big, empty_registry)
     assert result.returncode == 2 and "beyond float16" in result.stderr
-    with torch.no_grad():
-        next(model.parameters())[0] = float("nan")
-    gwcnet.save_model(model, big)
+    # save_model refuses NaN weights: write the file as older versions could.
+    obj = torch.load(big, weights_only=True)
+    del obj["sha256"]
+    next(v for v in obj["state_dict"].values() if v.is_floating_point()).view(-1)[0] = float("nan")
+    torch.save(obj, big)
     result = _export(big, empty_registry)
     assert result.returncode == 2 and "non-finite" in result.stderr
     # Nothing was written.
@@ -225,9 +228,10 @@ def test_predict_uses_the_pretrained_weights_by_default(tmp_path, exported, monk
     report = json.loads((tmp_path / "o" / "predictions.json").read_text())
     assert report["trained"] is True and report["weights"] == f"pretrained {NAME}"
     # --model must agree with the pretrained weights.
-    with pytest.raises(SystemExit, match="the pretrained weights .* are a gwcnet-gc"):
-        cli.main(["predict", *_pair_files(tmp_path / "d"), "--model", "gwcnet-g", "--impl",
-                  "reference", "--out", str(tmp_path / "o")])
+    assert cli.main(["predict", *_pair_files(tmp_path / "d"), "--model", "gwcnet-g", "--impl",
+                     "reference", "--out", str(tmp_path / "o")]) == 2
+    assert re.match(r"gwcnet predict: error: --model gwcnet-g but the pretrained weights .* are "
+                    r"a gwcnet-gc", capsys.readouterr().err)
 
 
 def test_demo_uses_the_pretrained_weights_by_default(tmp_path, exported, monkeypatch, capsys):
@@ -253,9 +257,10 @@ def test_untrained_flag_ignores_pretrained_and_environment(tmp_path, exported, m
     captured = capsys.readouterr()
     assert "UNTRAINED" in captured.err and "pretrained" not in captured.err
     assert json.loads((tmp_path / "o" / "predictions.json").read_text())["trained"] is False
-    with pytest.raises(SystemExit, match="--untrained and --loadckpt exclude each other"):
-        cli.main(["predict", *_pair_files(tmp_path / "d"), "--untrained", "--loadckpt",
-                  "x.ckpt", "--out", str(tmp_path / "o")])
+    assert cli.main(["predict", *_pair_files(tmp_path / "d"), "--untrained", "--loadckpt",
+                     "x.ckpt", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == ("gwcnet predict: error: --untrained and --loadckpt "
+                                       "exclude each other\n")
 
 
 def test_no_shipped_weights_falls_back_to_untrained_with_warning(tmp_path, empty_registry,

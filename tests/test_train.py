@@ -281,7 +281,7 @@ def test_weights_that_became_non_finite_are_never_saved(tmp_path, monkeypatch, c
     assert rc == 1
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last.startswith(f"gwcnet train: error: step 2: refusing to write checkpoint "
-                           f"{logdir / trainer.LATEST}: 1 tensor(s) hold NaN or inf"), last
+                           f"{logdir / trainer.LATEST}: 1 tensor(s) hold non-finite values (NaN or inf)"), last
     assert last.endswith(f"the last good state is in {logdir / trainer.LATEST} (step 1)")
     assert read_checkpoint(logdir / trainer.LATEST).step == 1
 

@@ -40,7 +40,7 @@ import torch  # noqa: E402
 
 from gwcnet import baselines  # noqa: E402
 from gwcnet import datasets as gdata  # noqa: E402
-from gwcnet.checkpoint import read_checkpoint, save_model  # noqa: E402
+from gwcnet.checkpoint import CheckpointError, read_checkpoint, save_model  # noqa: E402
 from gwcnet.demo import load_motorcycle, predict_motorcycle  # noqa: E402
 from gwcnet.evaluate import evaluate_dataset, synthetic_config  # noqa: E402
 from gwcnet.model import build_model, resolve_variant  # noqa: E402
@@ -127,7 +127,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="synthetic validation scenes to score (default %(default)s; 0: none)")
     a = p.parse_args(argv)
 
-    ckpt = read_checkpoint(a.checkpoint, map_location="cpu")
+    try:
+        ckpt = read_checkpoint(a.checkpoint, map_location="cpu")  # refuses NaN/inf weights
+    except (FileNotFoundError, CheckpointError) as exc:
+        p.error(str(exc))
     if ckpt.source_format != "gwcnet":
         p.error(f"{a.checkpoint} is an authors' checkpoint; export a gwcnet-format one (gwcnet "
                 f"train writes them)")
@@ -137,12 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     model = build_model(ckpt.name, ckpt.maxdisp, "reference", **variant)
     model.load_state_dict(ckpt.state_dict, strict=True)
     for key, value in ckpt.state_dict.items():
-        if value.is_floating_point():
-            if not bool(torch.isfinite(value).all()):
-                p.error(f"{a.checkpoint}: {key} holds non-finite values")
-            if float(value.abs().max()) > FP16_MAX:
-                p.error(f"{a.checkpoint}: {key} reaches {float(value.abs().max()):g}, beyond "
-                        f"float16 ({FP16_MAX:g})")
+        if value.is_floating_point() and float(value.abs().max()) > FP16_MAX:
+            p.error(f"{a.checkpoint}: {key} reaches {float(value.abs().max()):g}, beyond "
+                    f"float16 ({FP16_MAX:g})")
     model.half()
     # What users will get: the float16 values in a float32 model.
     expected = build_model(ckpt.name, ckpt.maxdisp, a.impl, **variant)
