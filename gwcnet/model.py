@@ -24,6 +24,7 @@ explicitly. The 2D feature extraction is unchanged (always 320 channels).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Dict, List, Optional, Tuple
 
@@ -31,6 +32,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from . import layers
+from .layers import channels_last, conv_bn
 from .ops import IMPLS, Ops, get_ops
 
 __all__ = [
@@ -111,6 +114,11 @@ class BasicBlock(nn.Module):
         out += x if self.downsample is None else self.downsample(x)
         return out
 
+    def forward_fast(self, x: Tensor) -> Tensor:
+        """:meth:`forward` on the fast path (see :mod:`gwcnet.layers`)."""
+        shortcut = x if self.downsample is None else conv_bn(self.downsample, x)
+        return conv_bn(self.conv2, conv_bn(self.conv1[0], x, relu=True), residual=shortcut)
+
 
 def _make_layer(
     in_channels: int, out_channels: int, blocks: int, stride: int, pad: int, dilation: int
@@ -131,6 +139,9 @@ class FeatureExtraction(nn.Module):
 
     def __init__(self, concat_channels: int):
         super().__init__()
+        # Set by GwcNet (see its ``fast`` and ``checkpoint``).
+        self.fast = True
+        self.checkpoint = False
         self.firstconv = nn.Sequential(
             *_relu(convbn(3, 32, 3, 2, 1, 1)),
             *_relu(convbn(32, 32, 3, 1, 1, 1)),
@@ -149,6 +160,10 @@ class FeatureExtraction(nn.Module):
             self.lastconv = None
 
     def forward(self, x: Tensor) -> _Features:
+        if self.fast:
+            if self.checkpoint:
+                return layers.checkpoint(self, self.forward_fast, x)
+            return self.forward_fast(x)
         x = self.layer1(self.firstconv(x))
         l2 = self.layer2(x)
         l3 = self.layer3(l2)
@@ -156,6 +171,23 @@ class FeatureExtraction(nn.Module):
         gwc_feature = torch.cat((l2, l3, l4), dim=1)
         concat_feature = None if self.lastconv is None else self.lastconv(gwc_feature)
         return gwc_feature, concat_feature
+
+    def forward_fast(self, x: Tensor) -> _Features:
+        """:meth:`forward` on the fast path: channels-last throughout."""
+        first = self.firstconv  # conv-bn, relu, conv-bn, relu, conv-bn, relu
+        for i in (0, 2, 4):
+            x = conv_bn(first[i], x, relu=True)
+        for block in self.layer1:
+            x = block.forward_fast(x)
+        feats = []
+        for layer in (self.layer2, self.layer3, self.layer4):
+            for block in layer:
+                x = block.forward_fast(x)
+            feats.append(x)
+        gwc_feature = torch.cat(feats, dim=1)
+        if self.lastconv is None:
+            return gwc_feature, None
+        return gwc_feature, self.lastconv[2](conv_bn(self.lastconv[0], gwc_feature, relu=True))
 
 
 class Hourglass(nn.Module):
@@ -188,6 +220,15 @@ class Hourglass(nn.Module):
         conv5 = F.relu(self.conv5(conv4) + self.redir2(conv2), inplace=True)
         return F.relu(self.conv6(conv5) + self.redir1(x), inplace=True)
 
+    def forward_fast(self, x: Tensor) -> Tensor:
+        """:meth:`forward` on the fast path. The redirections' 1x1 convolutions take the
+        deconvolutions' outputs as their residual (the same sums, added the other way round),
+        so the CPU fuses the addition and the ReLU into them."""
+        conv2 = conv_bn(self.conv2[0], conv_bn(self.conv1[0], x, relu=True), relu=True)
+        conv4 = conv_bn(self.conv4[0], conv_bn(self.conv3[0], conv2, relu=True), relu=True)
+        conv5 = conv_bn(self.redir2, conv2, residual=conv_bn(self.conv5, conv4), relu=True)
+        return conv_bn(self.redir1, x, residual=conv_bn(self.conv6, conv5), relu=True)
+
 
 def _classifier(channels: int) -> nn.Sequential:
     return nn.Sequential(
@@ -202,7 +243,15 @@ class GwcNet(nn.Module):
     Build with :func:`build_model` (validates the arguments). Attributes ``name``, ``maxdisp``
     and ``variant`` (``base_channels``, ``num_groups``, ``concat_channels``) describe the
     network and are what :func:`gwcnet.save_model` records; ``impl`` ("fused" or "reference")
-    selects the cost-volume operators and may be changed at any time.
+    selects the cost-volume operators and may be changed at any time, and so may
+
+    * ``fast`` (default True): the fast path of :mod:`gwcnet.layers` (channels-last
+      activations, fused BatchNorm + residual + ReLU, BatchNorm folded in eval mode); the
+      same function as ``fast=False``, which runs the modules one by one as the authors do;
+    * ``checkpoint`` (default False, needs ``fast``): activation checkpointing in training
+      mode: the feature extraction, ``dres0``/``dres1``, each hourglass and each classifier
+      keep only their inputs and recompute the rest in the backward (much less memory, about
+      one more forward pass of time).
 
     forward(left, right): [B, 3, H, W] each (H, W multiples of 16) -> list of [B, H, W]
     disparities: four (from ``classif0``..``classif3``) in training mode, the last one alone
@@ -217,6 +266,8 @@ class GwcNet(nn.Module):
         base_channels: int,
         num_groups: int,
         concat_channels: int,
+        fast: bool = True,
+        checkpoint: bool = False,
     ):
         super().__init__()
         self.name = name
@@ -241,6 +292,8 @@ class GwcNet(nn.Module):
         self.classif1 = _classifier(c)
         self.classif2 = _classifier(c)
         self.classif3 = _classifier(c)
+        self.fast = fast
+        self.checkpoint = checkpoint
         self._init_weights()
 
     @property
@@ -258,12 +311,35 @@ class GwcNet(nn.Module):
         return self
 
     @property
+    def fast(self) -> bool:
+        """Whether forward takes the fast path (see the class doc); may be changed any time."""
+        return self.feature_extraction.fast
+
+    @fast.setter
+    def fast(self, value: bool) -> None:
+        if not isinstance(value, bool):
+            raise ValueError(f"fast must be True or False; got {value!r}")
+        self.feature_extraction.fast = value
+
+    @property
+    def checkpoint(self) -> bool:
+        """Whether training-mode forwards use activation checkpointing (see the class doc)."""
+        return self.feature_extraction.checkpoint
+
+    @checkpoint.setter
+    def checkpoint(self, value: bool) -> None:
+        if not isinstance(value, bool):
+            raise ValueError(f"checkpoint must be True or False; got {value!r}")
+        self.feature_extraction.checkpoint = value
+
+    @property
     def num_groups(self) -> int:
         return self.variant["num_groups"]
 
     def extra_repr(self) -> str:
         variant = ", ".join(f"{k}={v}" for k, v in self.variant.items())
-        return f"name={self.name!r}, maxdisp={self.maxdisp}, impl={self.impl!r}, {variant}"
+        flags = f", fast={self.fast}" + (", checkpoint=True" if self.checkpoint else "")
+        return f"name={self.name!r}, maxdisp={self.maxdisp}, impl={self.impl!r}, {variant}{flags}"
 
     def _init_weights(self) -> None:
         # The authors' scheme. ConvTranspose3d is not a Conv3d subclass, so (as in their code)
@@ -308,6 +384,10 @@ class GwcNet(nn.Module):
     def forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
         """left, right: [B, 3, H, W] -> list of [B, H, W] disparities (see the class doc)."""
         self._check_inputs(left, right)
+        if self.fast:
+            return self._forward_fast(left, right)
+        if self.checkpoint:
+            raise ValueError("checkpoint=True needs fast=True (the fast path implements it)")
         (gwc_l, concat_l), (gwc_r, concat_r) = self._features(left, right)
         volume = self._ops.cost_volume(
             gwc_l, gwc_r, self.maxdisp // 4, self.num_groups, concat_l, concat_r
@@ -326,6 +406,48 @@ class GwcNet(nn.Module):
         else:
             stages = [(self.classif3, out3)]
         return [self._ops.disparity_head(classif(x), self.maxdisp, size) for classif, x in stages]
+
+    def _forward_fast(self, left: Tensor, right: Tensor) -> List[Tensor]:
+        """forward on the fast path: the 3D network channels-last from the volume on."""
+        (gwc_l, concat_l), (gwc_r, concat_r) = self._features(left, right)
+        volume = self._ops.cost_volume(
+            gwc_l, gwc_r, self.maxdisp // 4, self.num_groups, concat_l, concat_r
+        )
+        run = layers.checkpoint if self.checkpoint else _call
+        cost0 = run((self.dres0, self.dres1), self._dres_fast, volume)
+        out1 = run((self.dres2,), self.dres2.forward_fast, cost0)
+        out2 = run((self.dres3,), self.dres3.forward_fast, out1)
+        out3 = run((self.dres4,), self.dres4.forward_fast, out2)
+        if self.training:
+            stages = zip(
+                (self.classif0, self.classif1, self.classif2, self.classif3),
+                (cost0, out1, out2, out3),
+            )
+        else:
+            stages = [(self.classif3, out3)]
+        size = (left.shape[2], left.shape[3])
+        return [
+            self._ops.disparity_head(
+                run((classif,), functools.partial(_classifier_fast, classif), x), self.maxdisp,
+                size,
+            )
+            for classif, x in stages
+        ]
+
+    def _dres_fast(self, volume: Tensor) -> Tensor:
+        """cost0 = dres1(dres0(volume)) + dres0(volume), fast path."""
+        x = conv_bn(self.dres0[2], conv_bn(self.dres0[0], volume, relu=True), relu=True)
+        return conv_bn(self.dres1[2], conv_bn(self.dres1[0], x, relu=True), residual=x)
+
+
+def _call(modules: Tuple[nn.Module, ...], fn, *args: Tensor) -> Tensor:
+    """The no-checkpointing stand-in for :func:`gwcnet.layers.checkpoint`."""
+    return fn(*args)
+
+
+def _classifier_fast(classif: nn.Sequential, x: Tensor) -> Tensor:
+    """A classifier (conv-bn-relu, conv to one channel) on the fast path: [B, 1, D, H, W]."""
+    return classif[2](conv_bn(classif[0], x, relu=True))
 
 
 def resolve_variant(
@@ -381,6 +503,8 @@ def build_model(
     base_channels: int = _PAPER_BASE_CHANNELS,
     num_groups: Optional[int] = None,
     concat_channels: Optional[int] = None,
+    fast: bool = True,
+    checkpoint: bool = False,
 ) -> GwcNet:
     """Build a freshly initialised GwcNet (in training mode, on the CPU).
 
@@ -393,6 +517,10 @@ def build_model(
         num_groups: correlation groups; default ``max(1, 40 * base_channels // 32)``.
         concat_channels: GwcNet-gc concatenation feature channels per image; default
             ``max(1, 12 * base_channels // 32)``.
+        fast: the fast path (channels-last, fused BatchNorm; the same function); False runs
+            the modules one by one. Also settable later as ``model.fast``.
+        checkpoint: activation checkpointing of the training-mode forward (less memory, more
+            time; needs ``fast``). Also settable later as ``model.checkpoint``.
 
     Raises:
         ValueError: an unknown name or impl, or an invalid maxdisp / variant.
@@ -406,7 +534,9 @@ def build_model(
         )
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {', '.join(map(repr, IMPLS))}; got {impl!r}")
-    return GwcNet(name, maxdisp, impl, **variant)
+    if checkpoint and not fast:
+        raise ValueError("checkpoint=True needs fast=True (the fast path implements it)")
+    return GwcNet(name, maxdisp, impl, **variant, fast=fast, checkpoint=checkpoint)
 
 
 def disparity_loss(
