@@ -1,15 +1,31 @@
 """Benchmark of the whole GwcNet model: inference and training step, fused vs reference ops.
 
-For each model, impl ("fused" / "reference") and precision (fp32 / bf16 autocast) it measures
+For each model, impl ("fused" / "reference"), variant and precision (fp32 / bf16 autocast) it
+measures
 
 * inference (eval mode, ``torch.inference_mode``) at each ``--infer-sizes`` (batch 1), and
 * one training step (train mode, forward + the authors' four-output smooth-L1 loss + backward
   + Adam step) at ``--train-size`` for each ``--train-batches``,
 
-and reports the median wall time per call and the peak allocated GPU memory of the timed calls
-(``torch.cuda.max_memory_allocated``, so model, gradients and Adam state are included for
+and reports the median wall time per call, the first call's time (cuDNN autotuning, Triton
+compilation; for ``compile`` the compilation) and the peak allocated GPU memory of the timed
+calls (``torch.cuda.max_memory_allocated``, so model, gradients and Adam state are included for
 training). A configuration that runs out of GPU memory is recorded as ``oom`` and the run goes
 on; any other failure of a configuration is recorded as ``error`` (and makes the exit status 1).
+
+Rows with ``impl`` "reference" are the baseline: the plain-PyTorch operators on the modules
+path (``fast=False``), the authors' computation. Rows with ``impl`` "fused" and no ``variant``
+are the default model as users get it (``build_model(...)``: fused operators, the fast path of
+gwcnet.layers); other settings of the fused model carry a ``variant``:
+
+``modules``     ``fast=False``: the modules one by one (the default before the fast path)
+``checkpoint``  ``checkpoint=True``: activation checkpointing (training rows only)
+``cudagraph``   ``cuda_graphs=True``: CUDA graph replay (inference rows only, CUDA only)
+``compile``     ``torch.compile(model)`` of the default model (only when asked for:
+                ``--variants default,compile``; the first call compiles for minutes)
+
+The ``x ref`` columns of the table divide each row's time by the reference impl's fp32 row
+and its peak memory by the reference row of the same precision.
 
 Results: a table on stdout, and ``<out-dir>/model_<device-slug>.csv`` / ``.json`` (``--quick``
 appends ``-quick`` to the name) with the environment (torch, CUDA, cuDNN, device, settings).
@@ -19,6 +35,7 @@ Examples::
     python bench/bench_model.py                       # full run on cuda if available
     python bench/bench_model.py --quick --device cpu  # tiny smoke run
     python bench/bench_model.py --impls fused --precisions bf16 --train-batches 8
+    python bench/bench_model.py --impls fused --variants default,compile --modes infer
 """
 
 from __future__ import annotations
@@ -48,6 +65,10 @@ from gwcnet.model import disparity_loss  # noqa: E402
 from gwcnet.ops import IMPLS  # noqa: E402
 
 PRECISIONS = ("fp32", "bf16")
+# "default" on the command line; "" in the results (the default path carries no variant).
+VARIANTS = ("default", "modules", "checkpoint", "cudagraph", "compile")
+_DEFAULT_VARIANTS = ["default", "modules", "checkpoint", "cudagraph"]
+_MODE_ONLY = {"checkpoint": "train", "cudagraph": "infer"}
 # Sizes are (H, W); on the command line they are written WxH.
 _DEFAULTS = {
     "infer_sizes": [(512, 960), (384, 1248)],
@@ -71,6 +92,7 @@ _QUICK_DEFAULTS = {
 class Result:
     model: str
     impl: str
+    variant: str  # "" for the default path (see the module doc)
     precision: str
     mode: str  # "infer" or "train"
     batch: int
@@ -82,6 +104,7 @@ class Result:
     min_ms: Optional[float] = None
     max_ms: Optional[float] = None
     peak_mem_mib: Optional[float] = None
+    first_s: Optional[float] = None  # the first call (autotuning, compilation)
     reps: int = 0
     error: str = ""
 
@@ -114,6 +137,11 @@ def _parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
         "--models", type=_parse_list(gwcnet.MODEL_NAMES), default=list(gwcnet.MODEL_NAMES)
     )
     p.add_argument("--impls", type=_parse_list(IMPLS), default=list(IMPLS))
+    p.add_argument(
+        "--variants", type=_parse_list(VARIANTS), default=list(_DEFAULT_VARIANTS),
+        help="variants of the fused model (default: default,modules,checkpoint,cudagraph; "
+        "compile on request); reference rows are always the modules path",
+    )
     p.add_argument("--precisions", type=_parse_list(PRECISIONS), default=list(PRECISIONS))
     p.add_argument("--modes", type=_parse_list(("infer", "train")), default=["infer", "train"])
     p.add_argument(
@@ -129,9 +157,11 @@ def _parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     )
     p.add_argument("--maxdisp", type=int, help="default 192")
     p.add_argument("--reps", type=int, help="timed calls per configuration (default 20)")
-    p.add_argument("--warmup", type=int, help="untimed calls before timing (default 5)")
+    p.add_argument("--warmup", type=int, help="untimed calls before timing, >= 1, the first "
+                   "one timed alone as first_s (default 5)")
     p.add_argument("--no-cudnn-benchmark", action="store_true")
     p.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--name", help="file name stem of the results (default model_<device>)")
     p.add_argument(
         "--quick",
         action="store_true",
@@ -142,8 +172,8 @@ def _parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     for key, value in (_QUICK_DEFAULTS if args.quick else _DEFAULTS).items():
         if getattr(args, key) is None:
             setattr(args, key, value)
-    if args.reps < 1 or args.warmup < 0:
-        p.error("--reps must be >= 1 and --warmup >= 0")
+    if args.reps < 1 or args.warmup < 1:
+        p.error("--reps and --warmup must be >= 1")
     return args
 
 
@@ -179,7 +209,8 @@ def _stereo_batch(batch: int, height: int, width: int, device: torch.device):
 def _measure(
     step: Callable[[], None], clock: _Clock, device: torch.device, args: argparse.Namespace
 ):
-    for _ in range(args.warmup):
+    first = clock.time(step) / 1e3
+    for _ in range(args.warmup - 1):
         step()
     clock.sync()
     if clock.cuda:
@@ -187,16 +218,23 @@ def _measure(
         torch.cuda.reset_peak_memory_stats(device)
     times = [clock.time(step) for _ in range(args.reps)]
     peak = torch.cuda.max_memory_allocated(device) / 2**20 if clock.cuda else None
-    return times, peak
+    return times, peak, first
 
 
-def _build(res: Result, device: torch.device) -> gwcnet.GwcNet:
+def _build(res: Result, device: torch.device, mode: str):
     torch.manual_seed(0)  # the same weights for every configuration of a model
-    return gwcnet.build_model(res.model, res.maxdisp, res.impl).to(device)
+    model = gwcnet.build_model(
+        res.model, res.maxdisp, res.impl,
+        fast=res.impl == "fused" and res.variant != "modules",
+        checkpoint=res.variant == "checkpoint",
+        cuda_graphs=res.variant == "cudagraph",
+    ).to(device)
+    model.train(mode == "train")
+    return torch.compile(model) if res.variant == "compile" else model
 
 
 def _run_infer(res: Result, device: torch.device, clock: _Clock, args):
-    model = _build(res, device).eval()
+    model = _build(res, device, "infer")
     left, right = _stereo_batch(res.batch, res.height, res.width, device)
 
     def step():
@@ -207,7 +245,7 @@ def _run_infer(res: Result, device: torch.device, clock: _Clock, args):
 
 
 def _run_train(res: Result, device: torch.device, clock: _Clock, args):
-    model = _build(res, device).train()
+    model = _build(res, device, "train")
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
     left, right = _stereo_batch(res.batch, res.height, res.width, device)
     gen = torch.Generator().manual_seed(1)
@@ -223,17 +261,26 @@ def _run_train(res: Result, device: torch.device, clock: _Clock, args):
     return _measure(step, clock, device, args)
 
 
-def _configs(args):
+def _configs(args, device: torch.device):
     for name in args.models:
         for impl in args.impls:
-            for precision in args.precisions:
-                if "infer" in args.modes:
-                    for h, w in args.infer_sizes:
-                        yield Result(name, impl, precision, "infer", 1, h, w, args.maxdisp, "")
-                if "train" in args.modes:
-                    h, w = args.train_size
-                    for b in args.train_batches:
-                        yield Result(name, impl, precision, "train", b, h, w, args.maxdisp, "")
+            variants = [""] if impl == "reference" else [
+                "" if v == "default" else v for v in args.variants
+            ]
+            for variant in variants:
+                if variant == "cudagraph" and device.type != "cuda":
+                    continue
+                for precision in args.precisions:
+                    for mode in args.modes:
+                        if _MODE_ONLY.get(variant, mode) != mode:
+                            continue
+                        if mode == "infer":
+                            shapes = [(1, h, w) for h, w in args.infer_sizes]
+                        else:
+                            shapes = [(b, *args.train_size) for b in args.train_batches]
+                        for b, h, w in shapes:
+                            yield Result(name, impl, variant, precision, mode, b, h, w,
+                                         args.maxdisp, "")
 
 
 def _first_line(exc: BaseException) -> str:
@@ -243,7 +290,7 @@ def _first_line(exc: BaseException) -> str:
 def _run_one(res: Result, device: torch.device, clock: _Clock, args) -> None:
     run = _run_infer if res.mode == "infer" else _run_train
     try:
-        times, peak = run(res, device, clock, args)
+        times, peak, first = run(res, device, clock, args)
     except torch.cuda.OutOfMemoryError as exc:
         res.status, res.error = "oom", _first_line(exc)
     except (RuntimeError, NotImplementedError, ValueError, ImportError) as exc:
@@ -254,6 +301,7 @@ def _run_one(res: Result, device: torch.device, clock: _Clock, args) -> None:
         res.median_ms = statistics.median(times)
         res.min_ms, res.max_ms = min(times), max(times)
         res.peak_mem_mib = peak
+        res.first_s = first
     # Outside the except blocks, so the traceback (which holds the failed call's tensors) is
     # gone before the cached memory is released for the next configuration.
     gc.collect()
@@ -310,24 +358,40 @@ def _fmt(value: Optional[float], width: int, decimals: int) -> str:
     return f"{'-':>{width}}" if value is None else f"{value:{width}.{decimals}f}"
 
 
+def _ratio(value: Optional[float], base: Optional[float]) -> Optional[float]:
+    return None if value is None or not base else value / base
+
+
 def _print_table(results: List[Result]) -> None:
-    header = f"{'model':10} {'impl':9} {'prec':4} {'mode':5} {'B':>2} {'WxH':>9} "
-    header += f"{'median ms':>10} {'min ms':>9} {'peak MiB':>9}  status"
+    """The results, with time / reference fp32 time and memory / reference memory."""
+    ref = {
+        (r.model, r.mode, r.batch, r.height, r.width, r.precision): r
+        for r in results
+        if r.impl == "reference" and r.status == "ok"
+    }
+    header = f"{'model':10} {'impl':9} {'variant':10} {'prec':4} {'mode':5} {'B':>2} "
+    header += f"{'WxH':>9} {'median ms':>10} {'min ms':>9} {'first s':>8} {'peak MiB':>9} "
+    header += f"{'x ref32':>7} {'x ref':>6} {'mem x':>6}  status"
     print(header)
     print("-" * len(header))
     for r in results:
+        key = (r.model, r.mode, r.batch, r.height, r.width)
+        ref32, same = ref.get((*key, "fp32")), ref.get((*key, r.precision))
         print(
-            f"{r.model:10} {r.impl:9} {r.precision:4} {r.mode:5} {r.batch:>2} "
-            f"{f'{r.width}x{r.height}':>9} {_fmt(r.median_ms, 10, 2)} "
-            f"{_fmt(r.min_ms, 9, 2)} {_fmt(r.peak_mem_mib, 9, 0)}  {r.status}"
+            f"{r.model:10} {r.impl:9} {r.variant or '-':10} {r.precision:4} {r.mode:5} "
+            f"{r.batch:>2} {f'{r.width}x{r.height}':>9} {_fmt(r.median_ms, 10, 2)} "
+            f"{_fmt(r.min_ms, 9, 2)} {_fmt(r.first_s, 8, 1)} {_fmt(r.peak_mem_mib, 9, 0)} "
+            f"{_fmt(_ratio(r.median_ms, ref32 and ref32.median_ms), 7, 3)} "
+            f"{_fmt(_ratio(r.median_ms, same and same.median_ms), 6, 3)} "
+            f"{_fmt(_ratio(r.peak_mem_mib, same and same.peak_mem_mib), 6, 3)}  {r.status}"
             + (f" ({r.error[:80]})" if r.error else "")
         )
 
 
 def _write(results: List[Result], env: dict, args) -> Tuple[Path, Path]:
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"model_{_slug(env['device_name'] if env['device'] != 'cpu' else 'cpu')}"
-    stem += "-quick" if args.quick else ""
+    stem = args.name or f"model_{_slug(env['device_name'] if env['device'] != 'cpu' else 'cpu')}"
+    stem += "-quick" if args.quick and not args.name else ""
     csv_path, json_path = args.out_dir / f"{stem}.csv", args.out_dir / f"{stem}.json"
     rows = [asdict(r) for r in results]
     # Each CSV row names its environment, so rows from several files can be concatenated.
@@ -352,12 +416,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         f"device {env['device_name']} ({device})"
     )
     results = []
-    for res in _configs(args):
+    for res in _configs(args, device):
         _run_one(res, device, clock, args)
         results.append(res)
         print(
-            f"  {res.model} {res.impl} {res.precision} {res.mode} B{res.batch} "
-            f"{res.width}x{res.height}: {res.status} {_fmt(res.median_ms, 0, 2)} ms",
+            f"  {res.model} {res.impl} {res.variant or 'default'} {res.precision} {res.mode} "
+            f"B{res.batch} {res.width}x{res.height}: {res.status} "
+            f"{_fmt(res.median_ms, 0, 2)} ms (first call {_fmt(res.first_s, 0, 1)} s)",
             flush=True,
         )
     print()

@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from . import layers
+from . import graphs, layers
 from .layers import channels_last, conv_bn
 from .ops import IMPLS, Ops, get_ops
 
@@ -251,7 +251,9 @@ class GwcNet(nn.Module):
     * ``checkpoint`` (default False, needs ``fast``): activation checkpointing in training
       mode: the feature extraction, ``dres0``/``dres1``, each hourglass and each classifier
       keep only their inputs and recompute the rest in the backward (much less memory, about
-      one more forward pass of time).
+      one more forward pass of time);
+    * ``cuda_graphs`` (default False): eval-mode CUDA forwards without autograd are captured
+      as CUDA graphs once per input size and replayed (see :mod:`gwcnet.graphs`).
 
     forward(left, right): [B, 3, H, W] each (H, W multiples of 16) -> list of [B, H, W]
     disparities: four (from ``classif0``..``classif3``) in training mode, the last one alone
@@ -268,6 +270,7 @@ class GwcNet(nn.Module):
         concat_channels: int,
         fast: bool = True,
         checkpoint: bool = False,
+        cuda_graphs: bool = False,
     ):
         super().__init__()
         self.name = name
@@ -294,6 +297,7 @@ class GwcNet(nn.Module):
         self.classif3 = _classifier(c)
         self.fast = fast
         self.checkpoint = checkpoint
+        self.cuda_graphs = cuda_graphs
         self._init_weights()
 
     @property
@@ -339,6 +343,7 @@ class GwcNet(nn.Module):
     def extra_repr(self) -> str:
         variant = ", ".join(f"{k}={v}" for k, v in self.variant.items())
         flags = f", fast={self.fast}" + (", checkpoint=True" if self.checkpoint else "")
+        flags += ", cuda_graphs=True" if self.cuda_graphs else ""
         return f"name={self.name!r}, maxdisp={self.maxdisp}, impl={self.impl!r}, {variant}{flags}"
 
     def _init_weights(self) -> None:
@@ -384,6 +389,12 @@ class GwcNet(nn.Module):
     def forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
         """left, right: [B, 3, H, W] -> list of [B, H, W] disparities (see the class doc)."""
         self._check_inputs(left, right)
+        if (self.cuda_graphs and left.is_cuda and not self.training
+                and not torch.is_grad_enabled() and not torch.compiler.is_compiling()):
+            return graphs.cache_for(self)(self, self._forward, left, right)
+        return self._forward(left, right)
+
+    def _forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
         if self.fast:
             return self._forward_fast(left, right)
         if self.checkpoint:
@@ -505,6 +516,7 @@ def build_model(
     concat_channels: Optional[int] = None,
     fast: bool = True,
     checkpoint: bool = False,
+    cuda_graphs: bool = False,
 ) -> GwcNet:
     """Build a freshly initialised GwcNet (in training mode, on the CPU).
 
@@ -521,6 +533,8 @@ def build_model(
             the modules one by one. Also settable later as ``model.fast``.
         checkpoint: activation checkpointing of the training-mode forward (less memory, more
             time; needs ``fast``). Also settable later as ``model.checkpoint``.
+        cuda_graphs: replay eval-mode CUDA inference from CUDA graphs captured per input size
+            (see :mod:`gwcnet.graphs`). Also settable later as ``model.cuda_graphs``.
 
     Raises:
         ValueError: an unknown name or impl, or an invalid maxdisp / variant.
@@ -536,7 +550,8 @@ def build_model(
         raise ValueError(f"impl must be one of {', '.join(map(repr, IMPLS))}; got {impl!r}")
     if checkpoint and not fast:
         raise ValueError("checkpoint=True needs fast=True (the fast path implements it)")
-    return GwcNet(name, maxdisp, impl, **variant, fast=fast, checkpoint=checkpoint)
+    return GwcNet(name, maxdisp, impl, **variant, fast=fast, checkpoint=checkpoint,
+                  cuda_graphs=cuda_graphs)
 
 
 def disparity_loss(
