@@ -9,10 +9,11 @@ demo`` does (741x500, padded to 752x512, GwcNet-gc, maxdisp 192) for each config
 
 interleaved (one call of each per round, ``--reps`` rounds after one warm-up round), so a
 machine whose load changes (other jobs) slows all of them alike; reports the median and
-minimum seconds per call and each one's speed-up over ``reference``. Then it runs the default
-path under bf16 autocast and reports its disparity against the fp32 one (mean and max
-absolute difference, and the EPE of each against the ground truth, which means something only
-for trained weights: ``--loadckpt`` or ``$GWCNET_WEIGHTS``; random weights otherwise).
+minimum seconds per call and each one's speed-up over ``reference``. Then (unless
+``--no-bf16``) it runs the default path under bf16 autocast and reports its disparity against
+the fp32 one (mean and max absolute difference, and the EPE of each against the ground truth,
+which means something only for trained weights: ``--loadckpt`` or ``$GWCNET_WEIGHTS``; random
+weights otherwise).
 
 Writes ``<out-dir>/demo_<device>.json``.
 
@@ -73,6 +74,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--maxdisp", type=int, default=192)
     p.add_argument("--scale", type=float, default=1.0, help="as gwcnet demo --scale")
     p.add_argument("--loadckpt", help="trained weights (default $GWCNET_WEIGHTS, else random)")
+    p.add_argument("--no-bf16", action="store_true",
+                   help="skip the bf16 run (slow on CPUs without bfloat16 instructions)")
     p.add_argument("--quick", action="store_true", help="--scale 0.5 --maxdisp 96 --reps 1")
     p.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
     args = p.parse_args(argv)
@@ -122,18 +125,23 @@ def main(argv: Optional[List[str]] = None) -> int:
     fp32 = outputs.get("fast")
     if fp32 is None:
         _, fp32 = run("fast")
-    _, bf16 = run("fast", amp="bf16")
-    diff = np.abs(bf16 - fp32)
-    full32 = _upsample_disparity(fp32, gt.shape, args.scale)
-    full16 = _upsample_disparity(bf16, gt.shape, args.scale)
     valid = valid_mask(gt, model.maxdisp / args.scale)
+    full32 = _upsample_disparity(fp32, gt.shape, args.scale)
     numerics = {
-        "bf16_vs_fp32_mean_abs_px": float(diff.mean()),
-        "bf16_vs_fp32_max_abs_px": float(diff.max()),
         "epe_fp32": float(np.abs(full32 - gt)[valid].mean()),
-        "epe_bf16": float(np.abs(full16 - gt)[valid].mean()),
         "weights": args.loadckpt or os.environ.get(WEIGHTS_ENV) or "random (untrained)",
     }
+    if not args.no_bf16:
+        run("fast", amp="bf16")  # warm-up (autotuning for the bf16 kernels)
+        bf16_s, bf16 = run("fast", amp="bf16")
+        diff = np.abs(bf16 - fp32)
+        full16 = _upsample_disparity(bf16, gt.shape, args.scale)
+        numerics.update({
+            "bf16_s": bf16_s,
+            "bf16_vs_fp32_mean_abs_px": float(diff.mean()),
+            "bf16_vs_fp32_max_abs_px": float(diff.max()),
+            "epe_bf16": float(np.abs(full16 - gt)[valid].mean()),
+        })
     if len(configs) > 1 and "reference" in outputs:
         numerics["fast_vs_reference_max_abs_px"] = float(
             np.abs(outputs["reference"] - fp32).max())

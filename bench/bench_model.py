@@ -19,7 +19,7 @@ are the default model as users get it (``build_model(...)``: fused operators, th
 gwcnet.layers); other settings of the fused model carry a ``variant``:
 
 ``modules``     ``fast=False``: the modules one by one (the default before the fast path)
-``checkpoint``  ``checkpoint=True``: activation checkpointing (training rows only)
+``checkpoint``  ``activation_checkpointing=True``: activation checkpointing (training rows only)
 ``cudagraph``   ``cuda_graphs=True``: CUDA graph replay (inference rows only, CUDA only)
 ``compile``     ``torch.compile(model)`` of the default model (only when asked for:
                 ``--variants default,compile``; the first call compiles for minutes)
@@ -226,7 +226,7 @@ def _build(res: Result, device: torch.device, mode: str):
     model = gwcnet.build_model(
         res.model, res.maxdisp, res.impl,
         fast=res.impl == "fused" and res.variant != "modules",
-        checkpoint=res.variant == "checkpoint",
+        activation_checkpointing=res.variant == "checkpoint",
         cuda_graphs=res.variant == "cudagraph",
     ).to(device)
     model.train(mode == "train")

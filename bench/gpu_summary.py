@@ -104,7 +104,8 @@ def main(argv: List[str]) -> int:
         print(f"demo pair: {res}; numerics {demo['numerics']}")
     prof = _load(out_dir / "profile.json")
     for r in (prof or {}).get("results", []):
-        fams = ", ".join(f"{k} {v['ms']:.1f}" for k, v in r["families"].items() if v["ms"] >= 0.05)
+        fams = ", ".join(f"{k} {v['ms']:.1f}" for k, v in r["families"].items()
+                         if v["ms"] >= 0.05)
         print(f"profile {r['path']:7} {r['mode']} {r['precision']}: {r['total_ms']:.1f} ms ({fams})")
     return 0
 

@@ -67,7 +67,8 @@ def _stats_partial_kernel(
     cmask = cols < C
     row0 = pid * ROWS
     row_end = tl.minimum(row0 + ROWS, M)
-    n_a = 0.0
+    # Counts as vectors (every channel's the same): loop-carried values keep one tensor type.
+    n_a = tl.zeros((BLOCK_C,), dtype=tl.float32)
     mean_a = tl.zeros((BLOCK_C,), dtype=tl.float32)
     m2_a = tl.zeros((BLOCK_C,), dtype=tl.float32)
     for start in range(row0, row_end, BLOCK_M):
@@ -101,7 +102,7 @@ def _stats_finalize_kernel(
     pid = tl.program_id(0)
     cols = pid * BLOCK_C + tl.arange(0, BLOCK_C)
     cmask = cols < C
-    n_a = 0.0
+    n_a = tl.zeros((BLOCK_C,), dtype=tl.float32)
     mean_a = tl.zeros((BLOCK_C,), dtype=tl.float32)
     m2_a = tl.zeros((BLOCK_C,), dtype=tl.float32)
     for p0 in range(0, P, BLOCK_P):

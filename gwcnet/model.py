@@ -139,9 +139,9 @@ class FeatureExtraction(nn.Module):
 
     def __init__(self, concat_channels: int):
         super().__init__()
-        # Set by GwcNet (see its ``fast`` and ``checkpoint``).
+        # Set by GwcNet (see its ``fast`` and ``activation_checkpointing``).
         self.fast = True
-        self.checkpoint = False
+        self.activation_checkpointing = False
         self.firstconv = nn.Sequential(
             *_relu(convbn(3, 32, 3, 2, 1, 1)),
             *_relu(convbn(32, 32, 3, 1, 1, 1)),
@@ -161,7 +161,7 @@ class FeatureExtraction(nn.Module):
 
     def forward(self, x: Tensor) -> _Features:
         if self.fast:
-            if self.checkpoint:
+            if self.activation_checkpointing:
                 return layers.checkpoint(self, self.forward_fast, x)
             return self.forward_fast(x)
         x = self.layer1(self.firstconv(x))
@@ -248,10 +248,10 @@ class GwcNet(nn.Module):
     * ``fast`` (default True): the fast path of :mod:`gwcnet.layers` (channels-last
       activations, fused BatchNorm + residual + ReLU, BatchNorm folded in eval mode); the
       same function as ``fast=False``, which runs the modules one by one as the authors do;
-    * ``checkpoint`` (default False, needs ``fast``): activation checkpointing in training
-      mode: the feature extraction, ``dres0``/``dres1``, each hourglass and each classifier
-      keep only their inputs and recompute the rest in the backward (much less memory, about
-      one more forward pass of time);
+    * ``activation_checkpointing`` (default False, needs ``fast``): in training mode, the
+      feature extraction, ``dres0``/``dres1``, each hourglass and each classifier keep only
+      their inputs and recompute the rest in the backward (much less memory, about one more
+      forward pass of time);
     * ``cuda_graphs`` (default False): eval-mode CUDA forwards without autograd are captured
       as CUDA graphs once per input size and replayed (see :mod:`gwcnet.graphs`).
 
@@ -269,7 +269,7 @@ class GwcNet(nn.Module):
         num_groups: int,
         concat_channels: int,
         fast: bool = True,
-        checkpoint: bool = False,
+        activation_checkpointing: bool = False,
         cuda_graphs: bool = False,
     ):
         super().__init__()
@@ -296,7 +296,7 @@ class GwcNet(nn.Module):
         self.classif2 = _classifier(c)
         self.classif3 = _classifier(c)
         self.fast = fast
-        self.checkpoint = checkpoint
+        self.activation_checkpointing = activation_checkpointing
         self.cuda_graphs = cuda_graphs
         self._init_weights()
 
@@ -326,15 +326,15 @@ class GwcNet(nn.Module):
         self.feature_extraction.fast = value
 
     @property
-    def checkpoint(self) -> bool:
+    def activation_checkpointing(self) -> bool:
         """Whether training-mode forwards use activation checkpointing (see the class doc)."""
-        return self.feature_extraction.checkpoint
+        return self.feature_extraction.activation_checkpointing
 
-    @checkpoint.setter
-    def checkpoint(self, value: bool) -> None:
+    @activation_checkpointing.setter
+    def activation_checkpointing(self, value: bool) -> None:
         if not isinstance(value, bool):
-            raise ValueError(f"checkpoint must be True or False; got {value!r}")
-        self.feature_extraction.checkpoint = value
+            raise ValueError(f"activation_checkpointing must be True or False; got {value!r}")
+        self.feature_extraction.activation_checkpointing = value
 
     @property
     def num_groups(self) -> int:
@@ -342,7 +342,8 @@ class GwcNet(nn.Module):
 
     def extra_repr(self) -> str:
         variant = ", ".join(f"{k}={v}" for k, v in self.variant.items())
-        flags = f", fast={self.fast}" + (", checkpoint=True" if self.checkpoint else "")
+        flags = f", fast={self.fast}"
+        flags += ", activation_checkpointing=True" if self.activation_checkpointing else ""
         flags += ", cuda_graphs=True" if self.cuda_graphs else ""
         return f"name={self.name!r}, maxdisp={self.maxdisp}, impl={self.impl!r}, {variant}{flags}"
 
@@ -397,8 +398,10 @@ class GwcNet(nn.Module):
     def _forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
         if self.fast:
             return self._forward_fast(left, right)
-        if self.checkpoint:
-            raise ValueError("checkpoint=True needs fast=True (the fast path implements it)")
+        if self.activation_checkpointing:
+            raise ValueError(
+            "activation_checkpointing=True needs fast=True (the fast path implements it)"
+        )
         (gwc_l, concat_l), (gwc_r, concat_r) = self._features(left, right)
         volume = self._ops.cost_volume(
             gwc_l, gwc_r, self.maxdisp // 4, self.num_groups, concat_l, concat_r
@@ -424,7 +427,7 @@ class GwcNet(nn.Module):
         volume = self._ops.cost_volume(
             gwc_l, gwc_r, self.maxdisp // 4, self.num_groups, concat_l, concat_r
         )
-        run = layers.checkpoint if self.checkpoint else _call
+        run = layers.checkpoint if self.activation_checkpointing else _call
         cost0 = run((self.dres0, self.dres1), self._dres_fast, volume)
         out1 = run((self.dres2,), self.dres2.forward_fast, cost0)
         out2 = run((self.dres3,), self.dres3.forward_fast, out1)
@@ -515,7 +518,7 @@ def build_model(
     num_groups: Optional[int] = None,
     concat_channels: Optional[int] = None,
     fast: bool = True,
-    checkpoint: bool = False,
+    activation_checkpointing: bool = False,
     cuda_graphs: bool = False,
 ) -> GwcNet:
     """Build a freshly initialised GwcNet (in training mode, on the CPU).
@@ -531,8 +534,9 @@ def build_model(
             ``max(1, 12 * base_channels // 32)``.
         fast: the fast path (channels-last, fused BatchNorm; the same function); False runs
             the modules one by one. Also settable later as ``model.fast``.
-        checkpoint: activation checkpointing of the training-mode forward (less memory, more
-            time; needs ``fast``). Also settable later as ``model.checkpoint``.
+        activation_checkpointing: activation checkpointing of the training-mode forward
+            (less memory, more time; needs ``fast``). Also settable later as
+            ``model.activation_checkpointing``.
         cuda_graphs: replay eval-mode CUDA inference from CUDA graphs captured per input size
             (see :mod:`gwcnet.graphs`). Also settable later as ``model.cuda_graphs``.
 
@@ -548,9 +552,12 @@ def build_model(
         )
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {', '.join(map(repr, IMPLS))}; got {impl!r}")
-    if checkpoint and not fast:
-        raise ValueError("checkpoint=True needs fast=True (the fast path implements it)")
-    return GwcNet(name, maxdisp, impl, **variant, fast=fast, checkpoint=checkpoint,
+    if activation_checkpointing and not fast:
+        raise ValueError(
+            "activation_checkpointing=True needs fast=True (the fast path implements it)"
+        )
+    return GwcNet(name, maxdisp, impl, **variant, fast=fast,
+                  activation_checkpointing=activation_checkpointing,
                   cuda_graphs=cuda_graphs)
 
 

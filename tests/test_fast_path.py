@@ -210,18 +210,18 @@ def test_state_dict_keys_and_structure_unchanged():
 
 def test_fast_and_checkpoint_flags():
     model = _model()
-    assert model.fast and not model.checkpoint and "fast=True" in repr(model)
-    model.checkpoint = True
-    assert "checkpoint=True" in repr(model)
+    assert model.fast and not model.activation_checkpointing and "fast=True" in repr(model)
+    model.activation_checkpointing = True
+    assert "activation_checkpointing=True" in repr(model)
     model.fast = False
-    with pytest.raises(ValueError, match="checkpoint=True needs fast=True"):
+    with pytest.raises(ValueError, match="activation_checkpointing=True needs fast=True"):
         model(*_pair(1))
-    with pytest.raises(ValueError, match="checkpoint=True needs fast=True"):
-        gwcnet.build_model("gwcnet-g", fast=False, checkpoint=True)
+    with pytest.raises(ValueError, match="activation_checkpointing=True needs fast=True"):
+        gwcnet.build_model("gwcnet-g", fast=False, activation_checkpointing=True)
     with pytest.raises(ValueError, match="fast must be True or False; got 1"):
         model.fast = 1
     clone = copy.deepcopy(model)
-    assert clone.checkpoint and not clone.fast
+    assert clone.activation_checkpointing and not clone.fast
 
 
 @pytest.mark.parametrize("batch", [1, 2])
@@ -231,7 +231,7 @@ def test_checkpointing_gives_the_same_step_and_updates_statistics_once(batch):
         if isinstance(m, nn.modules.batchnorm._BatchNorm):
             m.momentum = 0.1  # the exponential average: a second update would show
     ckpt = copy.deepcopy(plain)
-    ckpt.checkpoint = True
+    ckpt.activation_checkpointing = True
     left, right = (t.double() for t in _pair(batch))
     plain.double()
     ckpt.double()
@@ -281,6 +281,56 @@ def interpreted():
 @pytest.mark.parametrize("check", interpreted_kernels.CHECKS)
 def test_triton_kernels_under_the_interpreter(interpreted, check):
     assert interpreted[check] == "ok", interpreted[check]
+
+
+def _sm90_specializations():
+    """(kernel name, signature, constexprs): each kernel as the model launches it, bf16."""
+    p16, p32 = "*bf16", "*fp32"
+    rows = {"M": "i32", "C": "i32"}
+    blocks = {"BLOCK_M": 256, "BLOCK_C": 32}
+    return [
+        ("_stats_partial_kernel", {"x_ptr": p16, "mean_ptr": p32, "m2_ptr": p32, **rows,
+                                   "ROWS": "i32"}, blocks),
+        ("_stats_finalize_kernel", {"pmean_ptr": p32, "pm2_ptr": p32, "P": "i32", **rows,
+                                    "ROWS": "i32", "w_ptr": p32, "b_ptr": p32, "rmean_ptr": p32,
+                                    "rvar_ptr": p32, "mean_ptr": p32, "invstd_ptr": p32,
+                                    "scale_ptr": p32, "shift_ptr": p32, "eps": "fp32",
+                                    "factor": "fp32"},
+         {"UPDATE": True, "BLOCK_P": 128, "BLOCK_C": 32}),
+        ("_apply_kernel", {"z_ptr": p16, "r_ptr": p16, "y_ptr": p16, "scale_ptr": p32,
+                           "shift_ptr": p32, "w_ptr": p32, "b_ptr": p32, "rmean_ptr": p32,
+                           "rvar_ptr": p32, "eps": "fp32", **rows},
+         {"FROM_RUNNING": True, "HAS_RES": True, "RELU": True, **blocks}),
+        ("_bwd_partial_kernel", {"dy_ptr": p16, "y_ptr": p16, "z_ptr": p16, "mean_ptr": p32,
+                                 "sg_ptr": p32, "sgx_ptr": p32, **rows, "ROWS": "i32"},
+         {"RELU": True, **blocks}),
+        ("_bwd_finalize_kernel", {"sg_ptr": p32, "sgx_ptr": p32, "P": "i32", **rows,
+                                  "w_ptr": p32, "invstd_ptr": p32, "dw_ptr": p32, "db_ptr": p32,
+                                  "coef_ptr": p32}, {"BLOCK_P": 128, "BLOCK_C": 32}),
+        ("_bwd_elemt_kernel", {"dy_ptr": p16, "y_ptr": p16, "z_ptr": p16, "mean_ptr": p32,
+                               "coef_ptr": p32, "dz_ptr": p16, "dr_ptr": p16, **rows},
+         {"RELU": True, "HAS_RES": True, **blocks}),
+    ]
+
+
+@pytest.mark.parametrize("kernel, signature, constexprs", _sm90_specializations(),
+                         ids=[k[0] for k in _sm90_specializations()])
+def test_triton_kernels_compile_for_sm90(kernel, signature, constexprs):
+    # The whole Triton pipeline down to a cubin, no GPU needed: catches what the interpreter
+    # does not check (types of loop-carried values, layouts, the PTX assembler).
+    triton = pytest.importorskip("triton")
+    try:
+        from triton.backends.compiler import GPUTarget
+        from triton.compiler import ASTSource
+    except ImportError:
+        pytest.skip("this Triton has no ASTSource / GPUTarget")
+    from gwcnet import kernels
+
+    signature = {**signature, **{name: "constexpr" for name in constexprs}}
+    source = ASTSource(getattr(kernels, kernel), signature, constexprs=constexprs)
+    compiled = triton.compile(source, target=GPUTarget("cuda", 90, 32),
+                              options={"num_warps": 4})
+    assert compiled.asm["cubin"]
 
 
 # --- CUDA ----------------------------------------------------------------------------------------
