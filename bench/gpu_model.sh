@@ -4,6 +4,7 @@
 #
 #   bash bench/gpu_model.sh            # writes $OUT (default ./gpu_model_out)
 #   COMPILE=1 bash bench/gpu_model.sh  # also torch.compile inference rows, if time is left
+#   QUICK=1 bash bench/gpu_model.sh    # the same steps on the CPU at toy sizes (a dry run)
 #
 # Steps, each with its own time limit (a step that runs out is cut and the next one runs):
 #   1. bench_model.py: GwcNet-gc, reference impl vs the fused default path and its variants
@@ -54,34 +55,52 @@ step() {
   python -c "import torch, triton; print('torch', torch.__version__, 'cuda', torch.version.cuda,
 'cudnn', torch.backends.cudnn.version(), 'triton', triton.__version__)"
   python -c "import gwc_ops; print('gwc_ops', gwc_ops.build_info())"
+  python -c "import gwcnet.layers as l; print('fast-path kernels on CUDA:', l.kernels_available())"
 } >"$LOG" 2>&1
 cat "$LOG"
 
-step bench_model 250 python bench/bench_model.py --models gwcnet-gc --reps 8 --warmup 2 \
+if [[ ${QUICK:-0} == 1 ]]; then
+  MODEL_ARGS=(--quick --device cpu --models gwcnet-g --precisions fp32 --infer-sizes 64x32
+              --train-size 64x32 --maxdisp 16 --reps 1 --warmup 1)
+  PROFILE_ARGS=(--quick --device cpu --model gwcnet-g --maxdisp 16 --warmup 1 --steps 1)
+  TRAIN_ARGS=(--quick)
+  DEMO_ARGS=(--device cpu --scale 0.25 --maxdisp 48 --reps 1 --no-bf16)
+  COMPILE_ARGS=(--quick --device cpu --models gwcnet-g --precisions fp32 --infer-sizes 64x32
+                --maxdisp 16 --reps 1 --warmup 1)
+  TEST_ARGS=(-m "not slow" -k "not interpreter")
+else
+  MODEL_ARGS=(--models gwcnet-gc --reps 8 --warmup 2)
+  PROFILE_ARGS=(--model gwcnet-gc --warmup 3 --steps 3)
+  TRAIN_ARGS=(--steps 40 --batch-size 8 --amp bf16 --val-samples 8 --data-seconds 5)
+  DEMO_ARGS=(--device cuda --reps 5)
+  COMPILE_ARGS=(--models gwcnet-gc --infer-sizes 960x512 --reps 8 --warmup 2)
+  TEST_ARGS=(-k "not interpreter")
+fi
+
+# The reference rows first: every ratio needs them, and a step cut short keeps what it did.
+step bench_model 250 python bench/bench_model.py --impls reference,fused "${MODEL_ARGS[@]}" \
   --out-dir "$WORK" --name model
 cp "$WORK"/model.json "$OUT"/ 2>/dev/null
 tail -32 "$LOG"
 
-step profile 90 python bench/profile_model.py --model gwcnet-gc --warmup 3 --steps 3 \
-  --out-dir "$WORK/profile"
+step profile 90 python bench/profile_model.py "${PROFILE_ARGS[@]}" --out-dir "$WORK/profile"
 cp "$WORK"/profile/profile_*.json "$OUT"/profile.json 2>/dev/null
 
-step bench_train 75 python bench/bench_train.py --impls fused --steps 40 --batch-size 8 \
-  --amp bf16 --val-samples 8 --data-seconds 5 --out "$WORK/train"
+step bench_train 75 python bench/bench_train.py --impls fused "${TRAIN_ARGS[@]}" \
+  --out "$WORK/train"
 cp "$WORK"/train/train_*.json "$OUT"/train.json 2>/dev/null
 
-step demo 45 python bench/bench_demo.py --device cuda --reps 5 --out-dir "$WORK/demo"
+step demo 45 python bench/bench_demo.py "${DEMO_ARGS[@]}" --out-dir "$WORK/demo"
 cp "$WORK"/demo/demo_*.json "$OUT"/demo.json 2>/dev/null
 
 if [[ ${COMPILE:-0} == 1 ]]; then
-  step compile 160 python bench/bench_model.py --models gwcnet-gc --impls fused \
-    --variants default,compile --modes infer --infer-sizes 960x512 --reps 8 --warmup 2 \
-    --out-dir "$WORK" --name model_compile
+  step compile 160 python bench/bench_model.py --impls fused --variants default,compile \
+    --modes infer "${COMPILE_ARGS[@]}" --out-dir "$WORK" --name model_compile
   cp "$WORK"/model_compile.json "$OUT"/ 2>/dev/null
 fi
 
 step pytest 170 python -m pytest -q -p no:cacheprovider tests/test_fast_path.py \
-  tests/test_model.py -k "not interpreter"
+  tests/test_model.py "${TEST_ARGS[@]}"
 tail -5 "$LOG"
 
 python bench/gpu_summary.py "$OUT" | tee "$OUT/summary.txt"

@@ -20,6 +20,7 @@ tensor meets an installed Triton (or, for the tests, under ``TRITON_INTERPRET=1`
 
 from __future__ import annotations
 
+import functools
 from typing import Optional, Tuple
 
 import torch
@@ -43,6 +44,7 @@ def _blocks(m: int, c: int) -> Tuple[int, int]:
     return block_m, block_c
 
 
+@functools.lru_cache(maxsize=None)
 def _num_programs(device: torch.device) -> int:
     if device.type == "cuda":
         return _PROGRAMS_PER_SM * torch.cuda.get_device_properties(device).multi_processor_count

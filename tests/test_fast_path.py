@@ -30,7 +30,8 @@ from gwcnet.model import disparity_loss
 
 # float64: |fast - modules| <= FP64_RTOL * max |modules| (rounding only): the exactness test.
 # float32: each path's error against the float64 modules path, the fast path's at most twice
-# the modules' own plus LOW_ATOL x scale (outputs, running statistics); gradients in relative
+# the modules' own plus LOW_ATOL x scale (outputs; BUFFER_ATOL for the running statistics, sums
+# over thousands of values in another order on the channels-last path); gradients in relative
 # L2 norm, over all parameters together (GRAD_RTOL) and per parameter (PARAM_RTOL). The
 # gradient bounds are loose because of ReLUs: a few of the ~10^6 BatchNorm outputs of a
 # step lie within float32 rounding of 0, and one that rounds to the other side on one path
@@ -39,6 +40,7 @@ from gwcnet.model import disparity_loss
 # while a wrong formula would be off by O(1).
 FP64_RTOL = 1e-9
 LOW_ATOL = 1e-5
+BUFFER_ATOL = 2e-4
 GRAD_RTOL = 2e-2
 PARAM_RTOL = 0.25
 
@@ -108,7 +110,8 @@ def check_step(model, left, right):
             assert errs[key][0] <= PARAM_RTOL, f"{key}: relative L2 error {errs[key][0]:.3g}"
             continue
         err_fast, err_slow = (f - e).abs().max().item(), (s - e).abs().max().item()
-        bound = 2 * err_slow + LOW_ATOL * max(1.0, e.abs().max().item())
+        atol = BUFFER_ATOL if key.startswith("buffer") else LOW_ATOL
+        bound = 2 * err_slow + atol * max(1.0, e.abs().max().item())
         assert err_fast <= bound, f"{key}: fast {err_fast:.3g}, modules {err_slow:.3g}"
     keys = sorted(errs)
     e_all = torch.cat([exact[k].flatten() for k in keys])
@@ -143,7 +146,8 @@ def test_fast_path_matches_modules_in_eval_mode(name, batch, dtype):
         model.fast = False
         slow = model(left, right)[0]
     assert fast.dtype == slow.dtype == dtype
-    assert (fast - slow).abs().max().item() < (1e-9 if dtype == torch.float64 else 1e-3)
+    # float32: rounding amplified by the network, well inside the fixtures' 2e-2 px.
+    assert (fast - slow).abs().max().item() < (1e-9 if dtype == torch.float64 else 5e-3)
 
 
 def test_eval_mode_with_autograd_matches_modules():
@@ -362,3 +366,31 @@ def test_fast_path_matches_modules_on_cuda(batch):
     err_fast = (fast16 - slow).abs().mean().item()
     err_slow = (slow16 - slow).abs().mean().item()
     assert err_fast <= 2 * err_slow + 0.05, (err_fast, err_slow)
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA is not available")
+@pytest.mark.parametrize("amp", [False, True], ids=["fp32", "bf16"])
+def test_cuda_graphs_replay_the_eager_forward_and_follow_new_weights(amp):
+    model = _model().cuda().eval()
+    other = _model()
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    sizes = [(64, 128), (32, 64)]
+    with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+        for h, w in sizes:
+            left, right = _pair(1, h, w, device="cuda")
+            eager = model(left, right)[0]
+            model.cuda_graphs = True
+            graphed = [model(left, right)[0] for _ in range(3)]
+            model.cuda_graphs = False
+            for g in graphed:
+                torch.testing.assert_close(g, eager, rtol=1e-5, atol=1e-4)
+        # New weights, copied in place: the captured graph reads them.
+        model.load_state_dict(other.state_dict())
+        eager = model(left, right)[0]
+        model.cuda_graphs = True
+        graphed = model(left, right)[0]
+        model.cuda_graphs = False
+    torch.testing.assert_close(graphed, eager, rtol=1e-5, atol=1e-4)
