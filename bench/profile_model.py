@@ -141,7 +141,7 @@ def profile_case(name: str, path: str, case: dict, device: torch.device, args) -
     for avg in prof.key_averages():
         if cuda and avg.device_type != DeviceType.CUDA:
             continue
-        if not cuda and (not avg.key.startswith("aten::") or avg.key in _CPU_WRAPPERS):
+        if not cuda and (not avg.key.startswith(_CPU_OPS) or avg.key in _CPU_WRAPPERS):
             continue
         ms = _self_time_us(avg, cuda) / 1e3 / args.steps
         if ms <= 0:
@@ -162,6 +162,8 @@ def profile_case(name: str, path: str, case: dict, device: torch.device, args) -
             "total_ms": total, "families": families, "top": kernels[:args.top]}
 
 
+# Operator namespaces that do the CPU's work (the profile also lists Python-level wrappers).
+_CPU_OPS = ("aten::", "mkldnn::", "gwc_ops::")
 # Composite ATen operators whose self time is their children's bookkeeping on the CPU.
 _CPU_WRAPPERS = {"aten::convolution", "aten::_convolution", "aten::conv2d", "aten::conv3d",
                  "aten::batch_norm", "aten::_batch_norm_impl_index", "aten::conv_transpose3d"}

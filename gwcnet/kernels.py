@@ -271,6 +271,7 @@ def bn_stats(
     ``(mean, invstd, scale, shift)`` with ``scale = weight * invstd`` and
     ``shift = bias - mean * scale``.
     """
+    z = z.contiguous()  # the kernels index rows as m * C + c
     m, c = z.shape
     block_m, block_c = _blocks(m, c)
     programs, rows = _split(m, block_m, z.device)
@@ -297,6 +298,8 @@ def bn_apply(
     out_dtype: torch.dtype,
 ) -> Tensor:
     """``act(z * scale + shift (+ residual))`` on [M, C] rows -> new [M, C] of ``out_dtype``."""
+    z = z.contiguous()
+    residual = None if residual is None else residual.contiguous()
     m, c = z.shape
     y = torch.empty((m, c), device=z.device, dtype=out_dtype)
     block_m, block_c = _blocks(m, c)
@@ -313,6 +316,8 @@ def bn_eval_apply(
     eps: float, residual: Optional[Tensor], relu: bool, out_dtype: torch.dtype,
 ) -> Tensor:
     """Eval-mode BatchNorm (+ residual) (+ ReLU) of [M, C] rows in one pass."""
+    z = z.contiguous()
+    residual = None if residual is None else residual.contiguous()
     m, c = z.shape
     y = torch.empty((m, c), device=z.device, dtype=out_dtype)
     block_m, block_c = _blocks(m, c)
@@ -333,6 +338,8 @@ def bn_backward(
     ``y`` (the forward output) gives the ReLU mask and is only read when ``relu``. Returns
     ``(dz [M, C] in z's dtype, d weight [C] f32, d bias [C] f32, d residual [M, C] or None)``.
     """
+    dy, z = dy.contiguous(), z.contiguous()
+    y = None if y is None else y.contiguous()
     m, c = z.shape
     block_m, block_c = _blocks(m, c)
     programs, rows = _split(m, block_m, z.device)
