@@ -7,7 +7,7 @@ what it computes (up to rounding):
 
 * activations are channels-last (``torch.channels_last`` / ``channels_last_3d``), the layout
   cuDNN's tensor-core convolutions and oneDNN's CPU convolutions work in, so no layout
-  conversion runs between layers;
+  conversion runs between layers (CPU training excepted: see :func:`_layout`);
 * training mode, CUDA (float32 / bfloat16 / float16, Triton installed): the batch statistics,
   the normalisation, the residual and the ReLU are the Triton kernels of
   :mod:`gwcnet.kernels` (three passes forward, three backward, float32 accumulation), wrapped
@@ -117,6 +117,18 @@ def _fusable(conv: nn.Module, bn: nn.Module) -> bool:
     )
 
 
+def _layout(x: Tensor, bn: nn.Module) -> Callable[[Tensor], Tensor]:
+    """The memory format a block's tensors get: channels-last, except for training-mode
+    BatchNorm on the CPU without the kernels. ATen's channels-last CPU BatchNorm accumulates
+    its batch statistics less accurately than its contiguous kernel (float32: 1.3e-4 against
+    3.1e-6 of the normalised output for a [1, 32, 24, 32, 64] input of mean 30x its deviation;
+    the authors' train-mode fixtures then miss by 0.4 px), so the CPU trains in the modules'
+    layout."""
+    if x.device.type == "cpu" and bn.training and _cpu_kernels is None:
+        return lambda t: t.contiguous()
+    return channels_last
+
+
 def _modules_path(conv: nn.Module, bn: nn.Module, x: Tensor, relu: bool,
                   residual: Optional[Tensor]) -> Tensor:
     y = bn(conv(x))
@@ -137,12 +149,14 @@ def conv_bn(block: nn.Sequential, x: Tensor, *, relu: bool = False,
         residual: [N, C_out, *S'] added after the normalisation, before the ReLU.
 
     Returns:
-        [N, C_out, *S'] in channels-last memory, of the dtype the modules would give.
+        [N, C_out, *S'] in channels-last memory (contiguous for training on the CPU, see
+        :func:`_layout`), of the dtype the modules would give.
     """
     conv, bn = block[0], block[1]
-    x = channels_last(x)
+    layout = _layout(x, bn)
+    x = layout(x)
     if residual is not None:
-        residual = channels_last(residual)
+        residual = layout(residual)
     if not _fusable(conv, bn):
         return _modules_path(conv, bn, x, relu, residual)
     if bn.training:

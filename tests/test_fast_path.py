@@ -247,19 +247,34 @@ def test_checkpointing_gives_the_same_step_and_updates_statistics_once(batch):
 
 
 @pytest.mark.parametrize("training", [False, True])
-def test_conv_bn_takes_any_layout_and_returns_channels_last(training):
+def test_conv_bn_takes_any_layout(training):
     block = _model().dres2.conv2[0].train(training)
     x = torch.randn(2, 16, 4, 4, 8)
     outs = []
     for fmt in (torch.contiguous_format, torch.channels_last_3d):
         with torch.no_grad():
             y = layers.conv_bn(copy.deepcopy(block), x.contiguous(memory_format=fmt), relu=True)
-        assert y.is_contiguous(memory_format=torch.channels_last_3d)
+        # Channels-last, except training on the CPU (ATen's channels-last CPU BatchNorm
+        # statistics are less accurate; see layers._layout).
+        assert y.is_contiguous(memory_format=torch.contiguous_format if training
+                               else torch.channels_last_3d)
         outs.append(y)
     with torch.no_grad():
         ref = torch.relu(block(x))
     torch.testing.assert_close(outs[0], outs[1])
     torch.testing.assert_close(outs[0], ref, rtol=1e-5, atol=1e-5)
+
+
+def test_cpu_training_keeps_the_batch_norm_statistics_accurate():
+    # A conv output whose mean is 30x its deviation: the CPU's channels-last BatchNorm would
+    # lose two digits of the normalised output; the fast path trains contiguous there.
+    block = nn.Sequential(nn.Conv3d(4, 8, 1, bias=False), nn.BatchNorm3d(8))
+    with torch.no_grad():
+        block[0].weight.fill_(0.25)
+    x = (3.0 + 0.1 * torch.randn(1, 4, 24, 32, 64, dtype=torch.float64))
+    exact = block.double()(x)
+    y = layers.conv_bn(block.float(), x.float())
+    assert (y.double() - exact).abs().max().item() < 2e-5
 
 
 # --- the Triton kernels, under the interpreter on CPU tensors ------------------------------------
