@@ -111,9 +111,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             seconds, outputs[c] = run(c)
             if round_:
                 times[c].append(seconds)
-        if round_:
-            print(f"  round {round_}: " + ", ".join(f"{c} {times[c][-1]:.2f} s" for c in configs)
-                  + f" (load {os.getloadavg()[0]:.1f})", flush=True)
+            print(f"  {'round ' + str(round_) if round_ else 'warm-up'}: {c} {seconds:.2f} s "
+                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
     rows = {}
     base = statistics.median(times["reference"]) if "reference" in times else None
     for c in configs:
