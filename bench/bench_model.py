@@ -425,6 +425,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             f"{_fmt(res.median_ms, 0, 2)} ms (first call {_fmt(res.first_s, 0, 1)} s)",
             flush=True,
         )
+        # After every configuration, so a run stopped by a time limit keeps what it measured.
+        _write(results, env, args)
     print()
     _print_table(results)
     csv_path, json_path = _write(results, env, args)

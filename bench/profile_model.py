@@ -209,6 +209,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     device = torch.device(args.device)
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    slug = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    out = args.out_dir / f"profile_{slug}{'-quick' if args.quick else ''}.json"
+    env = {"torch": torch.__version__, "cuda": torch.version.cuda, "device_name": name,
+           "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available()
+           else None}
     results = []
     for case in _cases(args):
         for path in paths:
@@ -217,16 +224,11 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"  {path} {case['mode']} {case['precision']}: {r['total_ms']:.2f} ms of "
                   f"{'kernels' if device.type == 'cuda' else 'CPU operators'} per step",
                   flush=True)
+            # After every case, so a run stopped by a time limit keeps what it measured.
+            out.write_text(json.dumps({"environment": env, "results": results}, indent=2)
+                           + "\n")
     print()
     _print(results)
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
-    slug = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / f"profile_{slug}{'-quick' if args.quick else ''}.json"
-    env = {"torch": torch.__version__, "cuda": torch.version.cuda, "device_name": name,
-           "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available()
-           else None}
-    out.write_text(json.dumps({"environment": env, "results": results}, indent=2) + "\n")
     print(f"\nwrote {out}")
     return 0
 

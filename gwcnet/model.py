@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from . import graphs, layers
-from .layers import channels_last, conv_bn
+from .layers import conv_bn
 from .ops import IMPLS, Ops, get_ops
 
 __all__ = [
