@@ -13,7 +13,9 @@ minimum seconds per call and each one's speed-up over ``reference``. Then (unles
 ``--no-bf16``) it runs the default path under bf16 autocast and reports its disparity against
 the fp32 one (mean and max absolute difference, and the EPE of each against the ground truth,
 which means something only for trained weights: ``--loadckpt`` or ``$GWCNET_WEIGHTS``; random
-weights otherwise).
+weights otherwise). ``fast_vs_reference_max_abs_px`` likewise: a freshly initialised network's
+eval-mode costs are huge and its softmax flips between near-ties at rounding differences (the
+paths' agreement is tested on the authors' conditioned weights, tests/test_model.py).
 
 Writes ``<out-dir>/demo_<device>.json``.
 
