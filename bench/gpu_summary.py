@@ -95,8 +95,10 @@ def main(argv: List[str]) -> int:
             print(f"compile: {r['precision']} {r['mode']} {r['width']}x{r['height']} first call "
                   f"{r['first_s']:.1f} s")
     train = _load(out_dir / "train.json")
+    settings = (train or {}).get("settings", {})
     for run in (train or {}).get("runs", []):
-        print(f"gwcnet train ({run.get('impl')}, B8 bf16): {run.get('steps_per_s')} steps/s, "
+        print(f"gwcnet train ({run.get('impl')}, B{settings.get('batch_size')} "
+              f"{settings.get('amp')} {settings.get('crop')}): {run.get('steps_per_s')} steps/s, "
               f"peak {run.get('peak_gib')} GiB, status {run.get('status')}")
     demo = _load(out_dir / "demo.json")
     if demo:
