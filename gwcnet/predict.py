@@ -185,6 +185,19 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
                        help="torch device, e.g. cpu, cuda, cuda:1 (default: cuda if available)")
     group.add_argument("--amp", choices=AMP_MODES, default="none",
                        help="mixed precision (default: %(default)s)")
+    group.add_argument("--no-fast", action="store_true",
+                       help="run the layers one by one as the authors' code does, not the "
+                            "default fast path (same results; for comparisons)")
+    group.add_argument("--cuda-graphs", action="store_true",
+                       help="CUDA: capture the network once per input size and replay it "
+                            "(faster for many images of one size)")
+
+
+def configure_model(model: nn.Module, args: argparse.Namespace) -> nn.Module:
+    """Applies ``--no-fast`` and ``--cuda-graphs`` (see :class:`gwcnet.GwcNet`) to ``model``."""
+    model.fast = not getattr(args, "no_fast", False)
+    model.cuda_graphs = getattr(args, "cuda_graphs", False)
+    return model
 
 
 @dataclass
@@ -231,7 +244,8 @@ def model_from_args(args: argparse.Namespace) -> LoadedModel:
                                    f"or --untrained for random weights")
             print(f"gwcnet: no --loadckpt: using the pretrained weights {DEFAULT_PRETRAINED} "
                   f"({model.name}, maxdisp {model.maxdisp})", file=sys.stderr, flush=True)
-            return LoadedModel(model, device, f"pretrained {DEFAULT_PRETRAINED}", True)
+            return LoadedModel(configure_model(model, args), device,
+                               f"pretrained {DEFAULT_PRETRAINED}", True)
     if path is None:
         name = args.model or "gwcnet-gc"
         _warn_untrained(name)
@@ -241,12 +255,12 @@ def model_from_args(args: argparse.Namespace) -> LoadedModel:
             torch.manual_seed(0)
             model = build_model(name, DEFAULT_MAXDISP if args.maxdisp is None else args.maxdisp,
                                 args.impl)
-        return LoadedModel(model.to(device).eval(), device, "UNTRAINED (random initialisation)",
-                           False)
+        return LoadedModel(configure_model(model, args).to(device).eval(), device,
+                           "UNTRAINED (random initialisation)", False)
     model = load_model(path, impl=args.impl, map_location=device, maxdisp=args.maxdisp)
     if args.model is not None and args.model != model.name:
         raise CommandError(f"--model {args.model} but checkpoint {path} holds a {model.name}")
-    return LoadedModel(model, device, str(path), True)
+    return LoadedModel(configure_model(model, args), device, str(path), True)
 
 
 def write_prediction(out_dir: Path, stem: str, disp: np.ndarray,

@@ -89,6 +89,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--loadckpt", default=None,
                    help="initial weights (fine-tuning, e.g. KITTI from Scene Flow); the "
                         "optimizer and schedule start fresh")
+    g.add_argument("--activation-checkpointing", action="store_true",
+                   help="recompute the activations of each block in the backward pass: much "
+                        "less GPU memory for about one more forward pass per step")
+    g.add_argument("--no-fast", action="store_true",
+                   help="run the layers one by one as the authors' code does, not the default "
+                        "fast path (same results; for comparisons)")
 
     g = p.add_argument_group("optimisation")
     g.add_argument("--lr", type=positive_float, default=1e-3,

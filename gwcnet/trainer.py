@@ -77,7 +77,7 @@ _RESUME_FIXED = ("dataset", "batch_size", "seed", "crop", "synthetic_size", "max
                  "color_jitter", "asymmetric", "eraser", "scale")
 # Settings a resumed run may change, with a warning that it is no longer the same run.
 _RESUME_WARN = ("datapath", "trainlist", "lr", "lrepochs", "epochs", "amp", "accum_steps",
-                "impl", "sync_bn")
+                "impl", "sync_bn", "no_fast", "activation_checkpointing")
 
 
 class TrainingError(RuntimeError):
@@ -199,6 +199,8 @@ class Trainer:
             # The same checks as loading for inference: a file that does not fit is named.
             model = model_from_checkpoint(source, a.impl, maxdisp)
         self.maxdisp = model.maxdisp
+        model.fast = not a.no_fast
+        model.activation_checkpointing = a.activation_checkpointing
         model.to(rt.device)
         if a.sync_bn:
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)

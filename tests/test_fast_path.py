@@ -412,3 +412,18 @@ def test_cuda_graphs_replay_the_eager_forward_and_follow_new_weights(amp):
         graphed = model(left, right)[0]
         model.cuda_graphs = False
     torch.testing.assert_close(graphed, eager, rtol=1e-5, atol=1e-4)
+
+
+def test_command_line_switches_reach_the_model():
+    from gwcnet.cli import build_parser
+    from gwcnet.predict import configure_model
+
+    model = gwcnet.build_model("gwcnet-g", maxdisp=16, impl="reference", base_channels=2)
+    args = build_parser("predict").parse_args(
+        ["predict", "--left", "l.png", "--right", "r.png", "--no-fast", "--cuda-graphs"])
+    configure_model(model, args)
+    assert model.fast is False and model.cuda_graphs is True
+    configure_model(model, build_parser("demo").parse_args(["demo"]))
+    assert model.fast is True and model.cuda_graphs is False
+    train = build_parser("train").parse_args(["train", "--logdir", "runs/x", "--activation-checkpointing", "--no-fast"])
+    assert train.activation_checkpointing is True and train.no_fast is True
