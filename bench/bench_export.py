@@ -3,7 +3,8 @@
 For each precision (fp32; bf16 = bfloat16 autocast recorded in the program) it
 
 1. runs the eager model (``gwcnet.export.InferenceModule``) at each ``--sizes`` (batch 1),
-   timing it and keeping its disparities;
+   timing it on its default fast path and layer by layer (``fast=False``, the "modules"
+   column) and keeping its disparities;
 2. builds one AOTInductor package with a dynamic batch, height and width
    (``gwcnet.export.export_aoti``), timing the compilation;
 3. in a separate process that imports torch and gwc_ops only (as a deployment would, no
@@ -213,6 +214,13 @@ def _eager_rows(model, precision, pairs, eager_fp32, device, args):
         row = {"model": model.name, "precision": precision, "height": h, "width": w,
                "impl": "eager",
                **_time(lambda: module(left, right), device, args.reps, args.warmup)}
+        # The same model on the layer-by-layer path (fast=False), the plain eager baseline.
+        model.fast = False
+        try:
+            row["modules_ms"] = _time(lambda: module(left, right), device, args.reps,
+                                      args.warmup)["median_ms"]
+        finally:
+            model.fast = True
         if precision != "fp32":
             row["vs_eager_fp32_px"] = (out - eager_fp32[(h, w)]).abs().max().item()
         rows.append(row)
@@ -307,7 +315,8 @@ def _fmt(value, width: int, spec: str) -> str:
 
 
 def _print_table(rows: List[dict]) -> None:
-    header = (f"{'prec':4} {'WxH':>9} {'eager ms':>9} {'aoti ms':>9} {'speedup':>7} "
+    header = (f"{'prec':4} {'WxH':>9} {'modules ms':>10} {'fast ms':>9} {'aoti ms':>9} "
+              f"{'speedup':>7} "
               f"{'max |aoti-eager|':>16} {'mean':>8} {'max vs fp32':>11} {'aoti MiB':>9}")
     print("\n" + header + "\n" + "-" * len(header))
     for r in rows:
@@ -319,7 +328,8 @@ def _print_table(rows: List[dict]) -> None:
         size = f"{r['width']}x{r['height']}"
         eager = next(e for e in rows if e["impl"] == "eager" and e["precision"] == r["precision"]
                      and (e["height"], e["width"]) == (r["height"], r["width"]))
-        print(f"{r['precision']:4} {size:>9} {_fmt(eager['median_ms'], 9, '.2f')} "
+        print(f"{r['precision']:4} {size:>9} {_fmt(eager.get('modules_ms'), 10, '.2f')} "
+              f"{_fmt(eager['median_ms'], 9, '.2f')} "
               f"{_fmt(r['median_ms'], 9, '.2f')} {_fmt(r['speedup'], 7, '.2f')} "
               f"{_fmt(r['max_abs_diff_px'], 16, '.2e')} {_fmt(r['mean_abs_diff_px'], 8, '.1e')} "
               f"{_fmt(r['vs_eager_fp32_px'], 11, '.2e')} "
