@@ -1,4 +1,4 @@
-"""Shared pytest configuration: devices, dtypes and helpers for the op tests."""
+"""Shared pytest configuration: devices, dtypes, cases and helpers for the op tests."""
 
 from __future__ import annotations
 
@@ -27,6 +27,42 @@ LARGE_DEVICES = [
         ),
     ),
     pytest.param("cuda", marks=pytest.mark.skipif(not CUDA, reason="CUDA is not available")),
+]
+
+
+# gwc_volume and concat_volume cases: (B, C, H, W, max_disp, num_groups).
+VOLUME_SHAPES = [
+    (1, 8, 5, 7, 3, 2),  # basic
+    (2, 6, 4, 5, 9, 3),  # max_disp > W, B > 1
+    (1, 4, 3, 1, 4, 2),  # W = 1
+    (1, 4, 1, 9, 4, 4),  # H = 1, G = C
+    (1, 5, 3, 6, 2, 1),  # G = 1 (full correlation), odd C
+    (2, 16, 3, 133, 50, 2),  # more than one x tile and one disparity block on CUDA
+    (1, 20, 2, 37, 13, 1),  # C/G = 20: several channel chunks on CUDA
+    (1, 18, 2, 21, 8, 2),  # C/G = 9: a partial channel chunk
+    (1, 8, 3, 24, 11, 2),  # W a multiple of 8: the CUDA kernels' vector paths
+    (2, 16, 3, 136, 50, 4),  # ... with two x tiles and two disparity blocks
+    (1, 40, 2, 40, 13, 2),  # ... with C/G = 20
+    (2, 8, 200, 16, 5, 2),  # more tiles than the CUDA forward's persistent grid has blocks
+    (1, 2, 2, 1030, 70, 1),  # W > 1024, D > 64: rows wider than a block's x tile, many planes
+    (0, 4, 3, 6, 4, 2),  # B = 0
+    (1, 4, 0, 6, 4, 2),  # H = 0
+    (1, 4, 3, 0, 4, 2),  # W = 0
+]
+VOLUME_SHAPE_IDS = ["B{}C{}H{}W{}D{}G{}".format(*s) for s in VOLUME_SHAPES]
+# Shapes small enough for float64 gradcheck.
+VOLUME_GRAD_SHAPES = [(1, 4, 2, 5, 3, 2), (2, 3, 2, 3, 5, 3), (1, 2, 1, 1, 2, 1), (1, 6, 2, 4, 4, 6)]
+# Bad arguments of gwc_volume (concat_volume takes the first six, without num_groups) and
+# the error message each must give.
+BAD_FEATURES = [
+    (lambda l, r: (l[0], r[0], 4, 2), "expected left to be a 4-D tensor"),
+    (lambda l, r: (l, r[0], 4, 2), "expected right to be a 4-D tensor"),
+    (lambda l, r: (l, r[:, :, :, :5], 4, 2), "same shape"),
+    (lambda l, r: (l, r.double(), 4, 2), "same dtype"),
+    (lambda l, r: (l.int(), r.int(), 4, 2), "floating-point"),
+    (lambda l, r: (l, r, 0, 2), "max_disp >= 1"),
+    (lambda l, r: (l, r, 4, 0), "num_groups >= 1"),
+    (lambda l, r: (l, r, 4, 3), "divisible by num_groups"),
 ]
 
 

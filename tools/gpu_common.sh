@@ -74,8 +74,8 @@ compile_words() {
   ls /tmp/res/compile_*/ops_*.json > /dev/null 2>&1 && python "$ROOT/tools/merge_results.py" "$OUT/compile" /tmp/res/compile_*/ops_*.json
 }
 op_tests() {
-  (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_cost_volume.py tests/test_fused_head.py \
-     tests/test_ops.py -p no:cacheprovider --maxfail=30 ${4:+-k "$4"} 2>&1 | tee "$OUT/$3" | tail -4)
+  (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_cost_volume.py tests/test_upsample_soft_argmin.py \
+     tests/test_gwc_volume.py tests/test_concat_volume.py tests/test_soft_argmin.py tests/test_registration.py tests/test_determinism.py -p no:cacheprovider --maxfail=30 ${4:+-k "$4"} 2>&1 | tee "$OUT/$3" | tail -4)
 }
 model_tests() {
   (cd "$1" && PYTHONPATH=$1 timeout "$2" python -m pytest -q tests/test_model.py tests/test_checkpoint.py -k cuda \

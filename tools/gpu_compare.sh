@@ -16,7 +16,7 @@ build /tmp/variant 4 variant "$VARIANT_FLAGS" &
 unpack_baseline && build /tmp/base 4 base &
 wait
 echo "=== test $(date +%T)"
-PYTHONPATH=$ROOT timeout 300 python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
+PYTHONPATH=$ROOT timeout 300 python -m pytest -q tests/test_gwc_volume.py tests/test_concat_volume.py tests/test_soft_argmin.py tests/test_registration.py tests/test_determinism.py tests/test_cost_volume.py tests/test_upsample_soft_argmin.py \
   -p no:cacheprovider --maxfail=30 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -4
 PYTHONPATH=$ROOT timeout 200 python -m pytest -q tests/test_model.py -k cuda -p no:cacheprovider 2>&1 | tail -2
 echo "=== bench $(date +%T)"

@@ -12,7 +12,7 @@ build "$ROOT" 16 main || exit 1
 python -c "import gwc_ops, json; print(json.dumps(gwc_ops.build_info()))"
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   echo "=== test $(date +%T)"
-  PYTHONPATH=$ROOT timeout $(left 300) python -m pytest -q tests/test_ops.py tests/test_cost_volume.py tests/test_fused_head.py \
+  PYTHONPATH=$ROOT timeout $(left 300) python -m pytest -q tests/test_gwc_volume.py tests/test_concat_volume.py tests/test_soft_argmin.py tests/test_registration.py tests/test_determinism.py tests/test_cost_volume.py tests/test_upsample_soft_argmin.py \
     -p no:cacheprovider 2>&1 | tee "$OUT/pytest_ops_cuda.log" | tail -3
   PYTHONPATH=$ROOT timeout $(left 280) python -m pytest -q tests/test_model.py -k cuda -p no:cacheprovider 2>&1 | tail -2
 fi

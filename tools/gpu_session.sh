@@ -46,7 +46,7 @@ if built /tmp/extra; then
     (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $t bash -c "$EXTRA_RUN" _ $(( t - 5 )) 2>&1) > "$OUT/extra.log"
     tail -c 4000 "$OUT/extra.log"
   else
-    (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(cap 40 35) python -m pytest -q tests/test_ops.py -p no:cacheprovider \
+    (cd /tmp/extra && PYTHONPATH=/tmp/extra timeout $(cap 40 35) python -m pytest -q tests/test_gwc_volume.py -p no:cacheprovider \
        --maxfail=10 -k "cuda and gwc_volume and not compile" 2>&1 | tail -15
      PYTHONPATH=/tmp/extra timeout $(left 15) python "$ROOT/bench/bench_ops.py" --device cuda --no-compile \
        --no-reference --reps 30 --ops gwc_volume $SHAPES --out /tmp/res_extra 2>&1) > "$OUT/extra.log"

@@ -11,7 +11,7 @@ same torch ops, so each runs in its own process:
 --save writes, for every case below, two digests of the bits of gwc_volume's forward and
 both input gradients (for a fixed random output gradient), and of cost_volume's forward
 and gradients, computed from seeded inputs on --device (the benchmark shapes' volumes are
-GBs, too much to write whole).  The cases are tests/test_ops.py's awkward shapes, more
+GBs, too much to write whole).  The cases are the test suite's volume shapes (awkward), more
 planes than a CUDA x tile (D > kXT), bench_ops.py's three GPU shapes, and storage offsets
 of one element (no vector path) at all but the GPU shapes.
 """
@@ -52,12 +52,11 @@ def save(path, device, small):
     # PYTHONPATH.
     sys.path[:0] = [str(ROOT / "bench"), str(ROOT / "tests")]
     import bench_ops
-    from conftest import at_storage_offset_one
-    from test_ops import SHAPES
+    from conftest import VOLUME_SHAPES, at_storage_offset_one
 
     gwc_ops = bench_ops.gwc_ops
     results = {}
-    for shape, dtype, offset in cases(small, SHAPES, list(bench_ops.GPU_SHAPES.values())):
+    for shape, dtype, offset in cases(small, VOLUME_SHAPES, list(bench_ops.GPU_SHAPES.values())):
         b, c, h, w, d, g = shape
         key = f"B{b}C{c}H{h}W{w}D{d}G{g} {str(dtype)[6:]}{' offset' if offset else ''}"
         gen = torch.Generator(device=device).manual_seed(zlib.crc32(key.encode()))
