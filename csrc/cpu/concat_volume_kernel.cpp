@@ -11,7 +11,7 @@
 #include <vector>
 
 #include "../gwc_math.h"
-#include "../volume_kernels.h"
+#include "../volume_host.h"
 
 namespace gwc_ops {
 namespace {
@@ -117,8 +117,9 @@ void VolumeKernels<Backend::kCPU>::concat_volume_backward_from(const at::Tensor&
 }
 
 TORCH_LIBRARY_IMPL(gwc_ops, CPU, m) {
-  m.impl("concat_volume", TORCH_FN(concat_volume_host<Backend::kCPU>));
-  m.impl("_concat_volume_backward", TORCH_FN(concat_volume_backward_host<Backend::kCPU>));
+  register_concat_volume<Backend::kCPU>(m);
+  // cost_volume: gwc_volume's kernels, then these (volume_host.h).
+  register_cost_volume<Backend::kCPU>(m);
 }
 
 }  // namespace gwc_ops

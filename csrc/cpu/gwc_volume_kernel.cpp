@@ -13,7 +13,7 @@
 
 #include "../gwc_math.h"
 #include "../macros.h"
-#include "../volume_kernels.h"
+#include "../volume_host.h"
 
 namespace gwc_ops {
 namespace {
@@ -182,8 +182,7 @@ void VolumeKernels<Backend::kCPU>::gwc_volume_backward_from(
 }
 
 TORCH_LIBRARY_IMPL(gwc_ops, CPU, m) {
-  m.impl("gwc_volume", TORCH_FN(gwc_volume_host<Backend::kCPU>));
-  m.impl("_gwc_volume_backward", TORCH_FN(gwc_volume_backward_host<Backend::kCPU>));
+  register_gwc_volume<Backend::kCPU>(m);
 }
 
 }  // namespace gwc_ops

@@ -13,7 +13,7 @@
 #include <utility>
 
 #include "../gwc_math.h"
-#include "../volume_kernels.h"
+#include "../volume_host.h"
 #include "cuda_utils.cuh"
 
 namespace gwc_ops {
@@ -36,8 +36,7 @@ struct alignas(kN<T> * sizeof(T)) VecN {
 // shifted as 32-bit words, a byte permute per word where S elements are an odd number of
 // 2-byte units; b is not read for S = 0.  From plain vector loads whose elements are then
 // taken S places on, nvcc makes one load per element: in the bf16 backward's right half, 8
-// loads of 2 bytes in place of 2 of 16 for 7 of every 8 planes.  On an H200 (2026-12-20)
-// whole loads made the bf16 backward 4-9% faster at C = 12, 24 and 48 (bench/NOTES.md).
+// loads of 2 bytes in place of 2 of 16 for 7 of every 8 planes.
 template <int S, typename T>
 __device__ __forceinline__ VecN<T> shift_words(const uint4& a, const uint4& b) {
   static_assert(S >= 0 && S < kN<T> && S * sizeof(T) % 2 == 0, "a shift of whole 2-byte units");
@@ -56,12 +55,10 @@ __device__ __forceinline__ VecN<T> shift_words(const uint4& a, const uint4& b) {
 // one (b, ch) plane of H * W and the disparities [d0, d0 + kFwdPlanes); each thread writes
 // its vector into those planes.  Output plane d is the source plane (left or right feature
 // map, channel ch mod C) shifted right by 0 (left half) or d (right half), with zeros at
-// x < d in both halves.  Loading once and storing kFwdPlanes times replaced a block per
-// chunk of one output plane (decode, load and funnel-shift for every output vector): on an
-// H200 (2026-12-21) the bf16 forward at Scene Flow's shape went from 34.9 to 27.8 us under
-// --l2 paid, the fp32 one from 50.2 to 45.8 (bench/NOTES.md).  kFwdPlanes is a multiple of
-// kN of every type, so that the right half's groups of kN planes start aligned (16 planes
-// were within 0.6 us of 8 in bf16 and 1-2 us slower in fp32; streaming stores within 0.4).
+// x < d in both halves.  Loading once and storing kFwdPlanes times saves the decode, load
+// and funnel shift that a thread per output vector repeats for every plane (bench/NOTES.md).
+// kFwdPlanes is a multiple of kN of every type, so that the right half's groups of kN
+// planes start aligned; 16 planes are no faster than 8, nor are streaming stores.
 constexpr int kFwdThreads = 256;
 constexpr int kFwdPlanes = 8;
 
@@ -176,9 +173,8 @@ __device__ __forceinline__ void add_vec(const VecN<T>& v, acc_t<T> (&s)[kN<T>]) 
 
 // The backward's aligned sums are software-pipelined: a thread's planes go in stages whose
 // loads are all issued before the previous stage is summed, so each thread keeps two stages
-// of loads in flight.  Without it a thread's loop issued 4-9 loads, then waited for them.
-// On an H100 (2026-12-21) it made the backward 1-6% faster in every dtype and C tried
-// (bf16 C = 12: 32.6 -> 30.5 us), summing in the same order as before (bench/NOTES.md).
+// of loads in flight, where a plain loop issues 4-9 loads, then waits for them.  The sums run
+// in the same order either way.
 //
 // A stage of the left half: planes k = 0..kP-1 at p + k * plane, one aligned vector each.
 template <typename T, int kP>
@@ -221,15 +217,13 @@ struct RightStage {
 // One input gradient, the left one for blockIdx.y = 0 and the right one for blockIdx.y = 1,
 // as rows (b * C + c) * H + y of ceil(W / kN) vectors of kN consecutive x (16 bytes) each; a
 // thread takes one vector, v = blockIdx.x * kBwdThreads + threadIdx.x in row-major order, so
-// that every lane of a warp has one (with a block of 32 lanes by 8 rows, W = 312 left 7 of
-// 32 lanes busy in the second warp of each bf16 row; flat, the bf16 backward at KITTI's shape
-// went from 27.4 to 22.3 us on an H200, 2026-12-21, bench/NOTES.md).
+// that every lane of a warp has one (a block of 32 lanes by 8 rows leaves lanes idle at the
+// end of each row: at W = 312, 7 of 32 busy in the second warp of a bf16 row).
 //   grad_left[x]  = sum_{d <= x} grad[c][d][x]
 //   grad_right[x] = sum_{x + d < W} grad[C + c][d][x + d]
 // Each sum runs over d in increasing order.  The two halves are separate threads: with one
-// thread summing both, a row's loads were one chain, and the bf16 backward (half the
-// threads of fp32, 16 bytes each) took as long as the fp32 one on an H200; split, the bf16
-// fwd+bwd at Scene Flow's shape went from 72 to 62 us there (bench/NOTES.md).  kAligned
+// thread summing both, a row's loads are one chain, and the bf16 backward (half the threads
+// of fp32, 16 bytes each) takes as long as the fp32 one (bench/NOTES.md).  kAligned
 // (W % kN == 0, base pointers 16-byte aligned): whole-vector loads of the planes in which
 // all kN terms are in the image.  The right half's terms of plane d start d elements past
 // the thread's x, so its planes are taken kN at a time, each read as two aligned vectors
@@ -346,10 +340,8 @@ __device__ __forceinline__ void concat_backward(const BackwardArgs<scalar_t>& a)
 }
 
 // For 2-byte types ptxas is asked for 3 blocks of 256 per SM (up to 80 registers, where
-// left free it takes 78): so built, the bf16 backward alone was 7% faster on an H200 (an
-// experimental copy) and the bf16 concat fwd+bwd 3% faster on two H100s (2026-12-21,
-// bench/NOTES.md).  Other types keep ptxas's own choice (asked for even one block per SM,
-// it gives fp32 94 registers, two blocks).
+// left free it takes 78), which is faster (bench/NOTES.md).  Other types keep ptxas's own
+// choice (asked for even one block per SM, it gives fp32 94 registers, two blocks).
 template <typename scalar_t, bool kAligned>
 __global__ void __launch_bounds__(kBwdThreads, 3)
     concat_backward_kernel_2byte(const BackwardArgs<scalar_t> a) {
@@ -443,8 +435,9 @@ void VolumeKernels<Backend::kCUDA>::concat_volume_backward_from(
 }
 
 TORCH_LIBRARY_IMPL(gwc_ops, CUDA, m) {
-  m.impl("concat_volume", TORCH_FN(concat_volume_host<Backend::kCUDA>));
-  m.impl("_concat_volume_backward", TORCH_FN(concat_volume_backward_host<Backend::kCUDA>));
+  register_concat_volume<Backend::kCUDA>(m);
+  // cost_volume: gwc_volume's kernels, then these (volume_host.h).
+  register_cost_volume<Backend::kCUDA>(m);
 }
 
 }  // namespace gwc_ops

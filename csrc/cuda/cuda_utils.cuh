@@ -98,7 +98,7 @@ __device__ __forceinline__ void store_vec(V* p, const V& v) {
 
 // Stores vals[0..4) at p[0..4) with one vector store; p is aligned for Vec4<T>.  With
 // kStreaming the store is st.global.cs (evict-first), for outputs written once and far
-// larger than L2: on the H200 it made the gwc_volume forward 6% faster (bench/NOTES.md).
+// larger than L2, whose lines then drain faster (bench/NOTES.md).
 template <typename T, bool kStreaming = false>
 __device__ __forceinline__ void store4_aligned(T* p, const T (&vals)[4]) {
   Vec4<T> v;
@@ -122,8 +122,8 @@ __device__ __forceinline__ void store4(T* p, const T (&vals)[4], int64_t x, int6
 
 // Element k (0: the lower half, 1: the upper) of the two bfloat16 packed in w, as float.
 // Its 16 bits are the float's upper half, so this is one shift or one mask; converting
-// the element itself takes a byte permute and a shift for the upper one, and those made up
-// much of the bf16 gwc_volume backward's instructions, bound by their issue (bench/NOTES.md).
+// the element itself takes a byte permute and a shift for the upper one, instructions that
+// count in kernels bound by their issue (the bf16 gwc_volume backward).
 __device__ __forceinline__ float bf16_in_word(uint32_t w, int k) {
   return __uint_as_float(k == 0 ? w << 16 : w & 0xffff0000u);
 }

@@ -1,12 +1,19 @@
 // CUDA kernels of gwc_volume.
 //
-// Both kernels are register-tiled: a thread owns four consecutive pixels x..x+3 of one
-// image row and eight consecutive disparities, so one aligned 4-wide shared-memory load of
-// a feature row serves up to 32 multiply-adds.  Feature rows are staged in shared memory
-// with zeros outside the image, which also makes every x < d term vanish; the x < d
-// outputs are then set to exactly 0.  No atomics: each output
-// element has one writer and a fixed summation order, so results are deterministic.
-// The volume may be a channel slice of a larger [B, Ctot, D, H, W] buffer (cost_volume).
+// Both kernels are register-tiled on 4 consecutive pixels per thread, so that one aligned
+// 4-wide shared-memory load of staged features serves up to 32 multiply-adds.
+// - Forward: a persistent grid walks tiles of kXT = 128 consecutive pixels p = y * W + x of
+//   one (b, g) plane (a tile may span rows) by kDB = 48 disparities; a block of 32 x 6
+//   threads takes a tile, each thread 4 pixels by kDPT = 8 disparities (32 sums in
+//   registers), the channels streaming through a 4-slot ring of cp.async stages.
+// - Backward: a block of 32 x 4 threads per (b, g, y) row and 128-pixel x tile computes
+//   both input gradients; each thread owns 4 x by 2 channels of a chunk of kCC = 8 and
+//   walks all disparities in steps of kDPT, the steps' output-gradient tiles streaming
+//   through a 2-slot ring.
+// Features are staged with zeros outside the image, which makes every x < d term vanish;
+// the x < d outputs are set to exactly 0.  No atomics: each output element has one writer
+// and a fixed summation order, so results are deterministic.  The volume may be a channel
+// slice of a larger [B, Ctot, D, H, W] buffer (cost_volume).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
@@ -15,7 +22,7 @@
 #include <type_traits>
 
 #include "../gwc_math.h"
-#include "../volume_kernels.h"
+#include "../volume_host.h"
 #include "cuda_utils.cuh"
 
 namespace gwc_ops {
@@ -35,13 +42,12 @@ constexpr int kCC = 8;             // channels staged per step
 // p = y * W + x of one (b, g) plane, kDB disparities.  A tile may span rows: output (d, p)
 // with x >= d needs right[y][x - d], the flat right[p - d] of the same row, and the outputs
 // with x < d, whose flat window reaches into the row above, are set to 0.  So every tile
-// but a plane's last is full: with tiles of one row, W = 240 left a 112-pixel tile in each
-// row, and on an H200 such partial tiles took nearly as long as full ones (bench/NOTES.md,
-// the twenty-fifth session).  A tile is computed in stages of kCC channels; the stages'
-// feature runs stream into a ring of kStages shared-memory buffers with asynchronous copies
-// issued kStages - 1 stages ahead, across tile boundaries, so the load latency hides behind
-// the arithmetic and the stores of earlier tiles (Nsight Compute on the first, synchronous
-// version: 28% occupancy and half of the warps' cycles stalled on these loads).  Runs are
+// but a plane's last is full: tiles of one row left a partial tile at the end of every row
+// when W is not a multiple of kXT (W = 240: 112 pixels), and a partial tile costs nearly
+// as much as a full one (bench/NOTES.md).  A tile is computed in stages of kCC channels;
+// the stages' feature runs stream into a ring of kStages shared-memory buffers with
+// asynchronous copies issued kStages - 1 stages ahead, across tile boundaries, so the load
+// latency hides behind the arithmetic and the stores of earlier tiles.  Runs are
 // staged in scalar_t, zero outside the plane, in copies of kE elements: kE *
 // sizeof(scalar_t) = 16 bytes where H * W and the pointers allow, else one element.  Group
 // g is channel offset + g of out, which has out_channels channels.
@@ -63,9 +69,8 @@ static_assert(kStageElems % 4 == 0 && kStages * kStageElems * 2 % 16 == 0,
               "4-element conversion steps of the stages of half types");
 
 // Blocks per SM the register budget is set for (double accumulators need twice the
-// registers).  At 4 the float kernel gets 80 registers and spills a few words outside the
-// channel loop; at 3, 96 registers.  On an H200, 4 was 5-9% faster (bench/NOTES.md).
-// GWC_FWD_BLOCKS_PER_SM overrides it, for benchmarking.
+// registers): 4 gives the float kernel 80 registers, and was faster than 3, 5 or 6
+// (bench/NOTES.md).  GWC_FWD_BLOCKS_PER_SM overrides it, for benchmarking.
 #ifndef GWC_FWD_BLOCKS_PER_SM
 #define GWC_FWD_BLOCKS_PER_SM 4
 #endif
@@ -81,8 +86,8 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
                        cuda::IntDivider div_ptiles, cuda::IntDivider div_W, cuda::IntDivider div_G) {
   using acc = acc_t<scalar_t>;
   // Half types: each stage, once landed, is converted to float in shared memory once, so
-  // that the multiply-adds read floats.  Converting at each use costs 16 conversions per
-  // 32 multiply-adds and left the bf16 kernel bound by instruction issue (bench/NOTES.md).
+  // that the multiply-adds read floats: converting at each use costs 16 conversions per
+  // 32 multiply-adds, and the bf16 kernel is bound by instruction issue.
   constexpr bool kConvertOnce = sizeof(scalar_t) == 2;
   using staged_t = std::conditional_t<kConvertOnce, float, scalar_t>;
   extern __shared__ __align__(32) unsigned char smem_raw[];
@@ -207,9 +212,8 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
     }
 
     // Write the tile's disparities.  32-bit p, x and d (the host checks the sizes) and one
-    // output pointer stepped a plane per disparity: recomputing the 64-bit index of every
-    // store took ~78 instructions per disparity in the float kernel's SASS, more than its
-    // multiply-adds.
+    // output pointer stepped a plane per disparity: a 64-bit index recomputed for every
+    // store costs more instructions than the tile's multiply-adds.
     const Tile t = tile_at(blockIdx.x + k * gridDim.x);
     const int p = static_cast<int>(t.p0) + kVec * tx;
     const int d_first = static_cast<int>(t.d0) + kDPT * td;
@@ -228,8 +232,8 @@ __global__ void __launch_bounds__(kThreadsF, kForwardBlocksPerSM<scalar_t>)
                                               sizeof(cuda::Vec4<scalar_t>) ==
                                           0;
     // A warp whose threads all store kDPT whole vectors with no x < d element (x[0] + kVec
-    // - 1 < W: no wrap) takes the short path, without the per-element tests: in the bf16
-    // kernel's SASS the general one was about a third of a tile's instructions.  A warp is
+    // - 1 < W: no wrap) takes the short path, without the per-element tests, which are
+    // about a third of a tile's instructions in the bf16 kernel.  A warp is
     // one td, so its disparities are common; most warps of a row's interior qualify.
     const bool interior = vec && d_first + kDPT <= D && x[0] + kVec <= W32 &&
                           x[0] >= d_first + kDPT - 1;
@@ -303,14 +307,13 @@ void launch_forward(const at::Tensor& l, const at::Tensor& r, at::Tensor& out, i
 //   grad_left[c][x]  = scale * sum_d go[d][x] * right[c][x - d]      (x >= d)
 //   grad_right[c][x] = scale * sum_d go[d][x + d] * left[c][x + d]   (x + d < W)
 // The steps' go tiles stream through a ring of kStagesB shared-memory slots, copied
-// asynchronously kStagesB - 1 steps ahead (the first version loaded a step's tile,
-// synchronised, then computed: 42% of its cycles stalled on those loads; a version that
-// prefetched into registers needed 111 of them and lost half its occupancy).  A chunk's
-// feature rows are copied with its first step.  go of group g is channel offset + g of grad,
-// which has grad_channels channels.
+// asynchronously kStagesB - 1 steps ahead, so that no step waits on its loads (a prefetch
+// into registers instead costs half the occupancy).  A chunk's feature rows are copied with
+// its first step.  go of group g is channel offset + g of grad, which has grad_channels
+// channels.
 // The rows of go shifted by d that grad_right reads are copied an element at a time, except
-// for 2-byte types on the vector path: there cp.async has no 2-byte copy, so those element
-// copies were plain loads and stores, and each step waited on global memory before its
+// for 2-byte types on the vector path: cp.async has no 2-byte copy, so element copies would
+// be plain loads and stores, and each step would wait on global memory before its
 // arithmetic.  These types copy row dl + dd from x0 + dl in whole 16-byte vectors instead
 // (kShiftVec) and read it dd elements on (load4_at).
 constexpr int kTC = 4;
@@ -655,8 +658,7 @@ void VolumeKernels<Backend::kCUDA>::gwc_volume_backward_from(
 }
 
 TORCH_LIBRARY_IMPL(gwc_ops, CUDA, m) {
-  m.impl("gwc_volume", TORCH_FN(gwc_volume_host<Backend::kCUDA>));
-  m.impl("_gwc_volume_backward", TORCH_FN(gwc_volume_backward_host<Backend::kCUDA>));
+  register_gwc_volume<Backend::kCUDA>(m);
 }
 
 }  // namespace gwc_ops

@@ -1,12 +1,13 @@
 // Host side of gwc_volume, concat_volume and cost_volume, shared by the CPU and CUDA
-// registrations.  The kernels write into (and read gradients from) a channel slice of a
-// [B, Ctot, D, H, W] volume, so that cost_volume builds GwcNet-gc's combined volume with the
-// same kernels and no torch.cat.
+// registrations: checks, layout, allocation.  The kernels write into (and read gradients
+// from) a channel slice of a [B, Ctot, D, H, W] volume, so that cost_volume builds
+// GwcNet-gc's combined volume with the same kernels and no torch.cat.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/empty_like.h>
+#include <torch/library.h>
 
 #include <tuple>
 
@@ -15,8 +16,8 @@
 
 namespace gwc_ops {
 
-// Kernel launchers, defined by csrc/cpu/*_kernel.cpp and csrc/cuda/*_kernel.cu (which set
-// the device and stream).  Tensors are contiguous and checked; out / grad channels
+// Kernel launchers, defined by csrc/cpu/ and csrc/cuda/{gwc,concat}_volume_kernel.* (which
+// set the device and stream).  Tensors are contiguous and checked; out / grad channels
 // [channel_offset, channel_offset + n) are the op's.
 template <Backend B>
 struct VolumeKernels {
@@ -129,6 +130,27 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> cost_volume_backward_
   auto [grad_concat_left, grad_concat_right] =
       concat_half_backward<B>(g, (g.size(1) - num_groups) / 2, num_groups);
   return {grad_gwc_left, grad_gwc_right, grad_concat_left, grad_concat_right};
+}
+
+// The registrations of one backend (each backend's file calls these in its
+// TORCH_LIBRARY_IMPL: gwc_volume's kernel file the first, concat_volume's the other two,
+// cost_volume's kernels being gwc_volume's and then concat_volume's).
+template <Backend B>
+void register_gwc_volume(torch::Library& m) {
+  m.impl("gwc_volume", TORCH_FN(gwc_volume_host<B>));
+  m.impl("_gwc_volume_backward", TORCH_FN(gwc_volume_backward_host<B>));
+}
+
+template <Backend B>
+void register_concat_volume(torch::Library& m) {
+  m.impl("concat_volume", TORCH_FN(concat_volume_host<B>));
+  m.impl("_concat_volume_backward", TORCH_FN(concat_volume_backward_host<B>));
+}
+
+template <Backend B>
+void register_cost_volume(torch::Library& m) {
+  m.impl("cost_volume", TORCH_FN(cost_volume_host<B>));
+  m.impl("_cost_volume_backward", TORCH_FN(cost_volume_backward_host<B>));
 }
 
 }  // namespace gwc_ops
