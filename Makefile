@@ -1,18 +1,21 @@
 # Quick start: `make demo` and `make test` on a fresh machine with Python 3.11 and a C++
 # compiler.  Both create .venv, install the dependencies and build the extension first.
+#
+# The extension gets what this machine can run (setup.py): the CPU kernels, and the CUDA
+# ones where a GPU is visible, for its architecture.  GWC_FORCE_CUDA=1 builds the CUDA
+# kernels without a GPU too (for 8.0;8.6;8.9;9.0+PTX, or TORCH_CUDA_ARCH_LIST);
+# GWC_FORCE_CPU=1 leaves them out.  `make GWC_FORCE_CUDA=1 test` is CI's command.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-# torch 2.14.1 is a CUDA build: the CUDA kernels compile wherever a CUDA toolkit is found,
-# even without a GPU; without a toolkit the build is CPU-only.
 TORCH_SPEC ?= torch==2.14.1
 CUDA_HOME ?= $(if $(wildcard /usr/local/cuda/bin/nvcc),/usr/local/cuda,)
-TORCH_CUDA_ARCH_LIST ?= 8.0;8.6;8.9;9.0+PTX
 MAX_JOBS ?= $(shell nproc)
-export CUDA_HOME TORCH_CUDA_ARCH_LIST MAX_JOBS
+export CUDA_HOME MAX_JOBS
 
 .PHONY: demo test build bench cmake-test clean
 
+# The editable install builds the extension, its objects under build/ (setup.py).
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
@@ -32,17 +35,20 @@ test: build cmake-test
 
 # The same csrc as a libtorch shared library, and its C++ test through ctest; then the
 # library installed as a CMake package and the same test built by a separate project that
-# finds it (tests/cpp/consumer).  The CMake build is CPU-only here: the CUDA sources are
-# already compiled by `build`.
+# finds it (tests/cpp/consumer).  The CMake build is CPU-only: `build` compiles the CUDA
+# sources, where they are built at all.  Configuring against a CUDA build of torch runs a
+# GPU probe unless TORCH_CUDA_ARCH_LIST names the architectures, and the probe fails on a
+# machine without a GPU, so a list is always given (a CPU-only build compiles for none).
 TORCH_PREFIX = $$($(PY) -c 'import torch; print(torch.utils.cmake_prefix_path)')
 CUDA_HINTS = $$($(PY) tools/cmake_cuda_hints.py)
+CMAKE_ARCHS = TORCH_CUDA_ARCH_LIST="$${TORCH_CUDA_ARCH_LIST:-8.0;8.6;8.9;9.0+PTX}"
 cmake-test: build
-	cmake -S . -B build/cmake -DGWC_WITH_CUDA=OFF -DCMAKE_PREFIX_PATH="$(TORCH_PREFIX)" \
-	  $(CUDA_HINTS)
+	$(CMAKE_ARCHS) cmake -S . -B build/cmake -DGWC_WITH_CUDA=OFF \
+	  -DCMAKE_PREFIX_PATH="$(TORCH_PREFIX)" $(CUDA_HINTS)
 	cmake --build build/cmake -j $(MAX_JOBS)
 	ctest --test-dir build/cmake --output-on-failure
 	cmake --install build/cmake --prefix build/cmake/install
-	cmake -S tests/cpp/consumer -B build/cmake/consumer \
+	$(CMAKE_ARCHS) cmake -S tests/cpp/consumer -B build/cmake/consumer \
 	  -DCMAKE_PREFIX_PATH="$(CURDIR)/build/cmake/install;$(TORCH_PREFIX)" $(CUDA_HINTS)
 	cmake --build build/cmake/consumer -j $(MAX_JOBS)
 	build/cmake/consumer/consumer

@@ -1,12 +1,21 @@
-"""Build of gwc_ops._C: the C++ ops (CPU, with OpenMP) always, the CUDA ops when possible.
+"""Build of gwc_ops._C: the C++ ops (CPU, with OpenMP) always, the CUDA ops where they can run.
 
-CUDA sources (csrc/cuda/*.cu) are compiled when torch is a CUDA build and a CUDA toolkit is
-found (CUDA_HOME), or when GWC_FORCE_CUDA=1; GWC_FORCE_CPU=1 skips them.  Architectures come
-from TORCH_CUDA_ARCH_LIST, by default 8.0;8.6;8.9;9.0+PTX.
+Which kernels are built:
+- by default, the CUDA ones (csrc/cuda/*.cu) too when torch is a CUDA build, a CUDA toolkit
+  is found (CUDA_HOME) and a GPU is visible, for that GPU's architecture;
+- GWC_FORCE_CUDA=1: the CUDA ones in any case, e.g. for a wheel built on a machine without
+  a GPU, by default for 8.0;8.6;8.9;9.0+PTX;
+- GWC_FORCE_CPU=1: the CPU ones only.
+TORCH_CUDA_ARCH_LIST, where set, names the CUDA architectures instead.
+
+An editable install (pip install -e) keeps its objects under build/, where
+`python setup.py build_ext --inplace` finds them, so that either rebuilds only what changed.
 """
 
 import glob
 import os
+import sys
+import sysconfig
 
 import torch
 from setuptools import setup
@@ -25,7 +34,18 @@ def _with_cuda() -> bool:
         return False
     if _flag("GWC_FORCE_CUDA"):
         return True
-    return torch.version.cuda is not None and cpp_extension.CUDA_HOME is not None
+    return (torch.version.cuda is not None and cpp_extension.CUDA_HOME is not None
+            and torch.cuda.is_available())
+
+
+def _cuda_archs() -> str:
+    """TORCH_CUDA_ARCH_LIST if set, else the visible GPUs' architectures, else the default."""
+    if os.environ.get("TORCH_CUDA_ARCH_LIST"):
+        return os.environ["TORCH_CUDA_ARCH_LIST"]
+    if torch.cuda.is_available():
+        caps = {torch.cuda.get_device_capability(i) for i in range(torch.cuda.device_count())}
+        return ";".join(f"{major}.{minor}" for major, minor in sorted(caps))
+    return DEFAULT_CUDA_ARCHS
 
 
 def _sources(pattern: str) -> list:
@@ -38,7 +58,9 @@ def extensions() -> list:
     macros = []
     kwargs = {}
     if _with_cuda():
-        archs = os.environ.setdefault("TORCH_CUDA_ARCH_LIST", DEFAULT_CUDA_ARCHS)
+        # torch's build reads the list from the environment.
+        archs = os.environ["TORCH_CUDA_ARCH_LIST"] = _cuda_archs()
+        print(f"gwc_ops: building the CUDA kernels for {archs}", file=sys.stderr)
         sources += _sources("csrc/cuda/*.cu")
         macros += [("GWC_WITH_CUDA", None), ("GWC_CUDA_ARCH_LIST", f'"{archs}"')]
         kwargs["extra_compile_args"] = {
@@ -47,6 +69,8 @@ def extensions() -> list:
         }
         ext_class = cpp_extension.CUDAExtension
     else:
+        print("gwc_ops: building the CPU kernels only (GWC_FORCE_CUDA=1 adds the CUDA ones)",
+              file=sys.stderr)
         kwargs["extra_compile_args"] = {"cxx": cxx}
         ext_class = cpp_extension.CppExtension
     return [
@@ -61,7 +85,14 @@ def extensions() -> list:
     ]
 
 
-setup(
-    ext_modules=extensions(),
-    cmdclass={"build_ext": cpp_extension.BuildExtension.with_options(use_ninja=True)},
-)
+class BuildExtension(cpp_extension.BuildExtension.with_options(use_ninja=True)):
+    def finalize_options(self):
+        super().finalize_options()
+        if getattr(self, "editable_mode", False):
+            # An editable install builds in a temporary folder by default; build/temp.* is
+            # where build_ext --inplace keeps its objects and ninja file.
+            tag = f"{sysconfig.get_platform()}-{sys.implementation.cache_tag}"
+            self.build_temp = os.path.join(ROOT, "build", f"temp.{tag}")
+
+
+setup(ext_modules=extensions(), cmdclass={"build_ext": BuildExtension})
