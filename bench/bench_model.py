@@ -11,8 +11,9 @@ and reports the median wall time per call and the peak allocated GPU memory of t
 training). A configuration that runs out of GPU memory is recorded as ``oom`` and the run goes
 on; any other failure of a configuration is recorded as ``error`` (and makes the exit status 1).
 
-Results: a table on stdout, and ``<out-dir>/model_<device-slug>.csv`` / ``.json`` (``--quick``
-appends ``-quick`` to the name) with the environment (torch, CUDA, cuDNN, device, settings).
+Results: a table on stdout, and ``model.csv`` / ``.json`` (``--quick``: ``model-quick``) with the
+environment (torch, CUDA, cuDNN, device, settings, commit) in ``bench/results/<device-slug>/``
+or ``--out-dir``.
 
 Examples::
 
@@ -44,6 +45,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gwcnet  # noqa: E402
+from result_files import device_dir, device_name, source_commit  # noqa: E402  (bench/, this folder)
 from gwcnet.model import disparity_loss  # noqa: E402
 from gwcnet.ops import IMPLS  # noqa: E402
 
@@ -131,7 +133,7 @@ def _parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     p.add_argument("--reps", type=int, help="timed calls per configuration (default 20)")
     p.add_argument("--warmup", type=int, help="untimed calls before timing (default 5)")
     p.add_argument("--no-cudnn-benchmark", action="store_true")
-    p.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--out-dir", type=Path, help="default: bench/results/<device-slug>")
     p.add_argument(
         "--quick",
         action="store_true",
@@ -287,6 +289,7 @@ def _environment(device: torch.device, args) -> dict:
         "quick": args.quick,
         "reps": args.reps,
         "warmup": args.warmup,
+        "commit": source_commit(Path(gwcnet.__file__).parents[1]),
     }
     if device.type == "cuda":
         props = torch.cuda.get_device_properties(device)
@@ -300,10 +303,6 @@ def _environment(device: torch.device, args) -> dict:
     except (ImportError, AttributeError) as exc:
         env["gwc_ops"] = f"unavailable ({type(exc).__name__}: {exc})"
     return env
-
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "device"
 
 
 def _fmt(value: Optional[float], width: int, decimals: int) -> str:
@@ -325,10 +324,12 @@ def _print_table(results: List[Result]) -> None:
 
 
 def _write(results: List[Result], env: dict, args) -> Tuple[Path, Path]:
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"model_{_slug(env['device_name'] if env['device'] != 'cpu' else 'cpu')}"
-    stem += "-quick" if args.quick else ""
-    csv_path, json_path = args.out_dir / f"{stem}.csv", args.out_dir / f"{stem}.json"
+    # The CPU's folder is bench_ops.py's (named by its architecture, not its model name).
+    cpu = env["device"] == "cpu"
+    out_dir = args.out_dir or device_dir(device_name("cpu") if cpu else env["device_name"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = "model-quick" if args.quick else "model"
+    csv_path, json_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.json"
     rows = [asdict(r) for r in results]
     # Each CSV row names its environment, so rows from several files can be concatenated.
     env_columns = {key: env[key] for key in ("torch", "cuda", "device_name")}

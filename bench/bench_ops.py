@@ -13,7 +13,8 @@ device-to-device copy bandwidth measured in the same run.
     python bench/bench_ops.py                      # CPU, the CPU shape
     python bench/bench_ops.py --device cuda        # GPU shapes, fp32 and bf16
 
-Writes bench/results/ops_<device>.csv and .json and prints a markdown table.
+Writes ops.csv and ops.json (the rows, and the device, software and commit measured) to
+bench/results/<device-slug>/, or to --out, and prints a markdown table.
 """
 
 from __future__ import annotations
@@ -23,8 +24,6 @@ import ctypes
 import gc
 import json
 import os
-import platform
-import re
 import statistics
 import sys
 import time
@@ -34,9 +33,8 @@ import torch
 
 import gwc_ops
 from gwc_ops import reference
-from result_files import write_csv  # bench/ is this script's folder
-
-RESULTS = Path(__file__).resolve().parent / "results"
+# bench/ is this script's folder
+from result_files import device_dir, device_name, source_commit, write_csv
 
 # name: (B, C, H, W, D, G); concat uses C = 12 (GwcNet-gc's concat features) at that size.
 CPU_SHAPES = {"cpu B1 C320 H64 W128": (1, 320, 64, 128, 48, 40)}
@@ -46,16 +44,6 @@ GPU_SHAPES = {
     "kitti B1 C320 H96 W312": (1, 320, 96, 312, 48, 40),
 }
 CONCAT_CHANNELS = 12
-
-
-def device_name(device: str) -> str:
-    if device == "cuda":
-        return torch.cuda.get_device_name()
-    return platform.processor() or platform.machine()
-
-
-def slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower()
 
 
 # ---------------------------------------------------------------------------------------
@@ -126,9 +114,8 @@ def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True, l2:
     lines which fn then writes back, up to the L2's size (50 MB on an H100 or H200) that it
     never wrote, while fn's own last writes stay in the L2, unpaid.  For an op that writes
     more than the L2 the two about cancel; one that mostly reads (the concat backward: 71
-    MB read, 1.5 MB written at Scene Flow's bf16 shape) would be charged up to ~12 us at
-    4.2 TB/s for bytes that are not its own (an estimate: tools/experiments/
-    l2_state_probe.py measures it).  "paid" starts from a clean L2 (the flush buffer read
+    MB read, 1.5 MB written at Scene Flow's bf16 shape) is charged for bytes that are not
+    its own (about 10 us of 42 on an H100, bench/NOTES.md).  "paid" starts from a clean L2 (the flush buffer read
     after it is written) and ends the timing after another read of the buffer, which
     writes fn's dirty lines back, less that read's own time from a clean L2 (measured once
     per device): each byte fn moves is counted once, and no other."""
@@ -350,7 +337,8 @@ def main(argv=None) -> int:
                    help="CUDA: the L2 around each timed run (default dirty: from the flush's"
                    " dirty lines, as triton.testing.do_bench; paid: from a clean L2, the op's"
                    " own dirty lines written back and counted; see median_time)")
-    p.add_argument("--out", default=str(RESULTS))
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for ops.csv and ops.json (default: bench/results/<device-slug>)")
     args = p.parse_args(argv)
 
     device = args.device
@@ -379,13 +367,14 @@ def main(argv=None) -> int:
         "l2": args.l2 if device == "cuda" else None,
         "build_info": gwc_ops.build_info(),
         "date": time.strftime("%Y-%m-%d"),
+        "commit": source_commit(Path(gwc_ops.__file__).parents[1]),
         "THP_MEM_ALLOC_ENABLE": os.environ.get("THP_MEM_ALLOC_ENABLE"),
     }
     print(f"# {name}, torch {torch.__version__}, copy bandwidth {bandwidth / 1e9:.0f} GB/s"
           + (f", L2 {args.l2}" if device == "cuda" else ""))
-    out = Path(args.out)
+    out = args.out or device_dir(name)
     out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"ops_{slug(name)}"
+    stem = out / "ops"
 
     rows = []
     for si, (shape_name, shape) in enumerate(shapes.items()):

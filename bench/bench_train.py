@@ -2,9 +2,11 @@
 
 Each ``--impls`` entry runs ``python -m gwcnet train`` in a fresh process (its own CUDA context,
 so peak memory is its own) with the same settings: ``--steps`` steps, then the synthetic
-validation.  The ``summary.json`` of every run is collected into a table on stdout and
-``<out>/train_<device-slug>.json``.  Before the runs, the synthetic data pipeline alone is
-timed with the same number of workers (the ceiling on samples/s that the data can feed).
+validation, its log folder and output under ``--out`` (default ``runs/bench_train``).  The
+``summary.json`` of every run is collected into a table on stdout and ``train.json`` in
+``bench/results/<device-slug>/`` or ``--results-dir``.  Before the runs, the synthetic data
+pipeline alone is timed with the same number of workers (the ceiling on samples/s that the
+data can feed).
 
 Examples::
 
@@ -18,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -35,6 +36,7 @@ sys.path.insert(0, str(REPO))
 from gwcnet import data as gdata  # noqa: E402
 from gwcnet.evaluate import default_workers, synthetic_config  # noqa: E402
 from gwcnet.transforms import parse_size, train_transform  # noqa: E402
+from result_files import device_dir, device_name, source_commit  # noqa: E402  (bench/, this folder)
 
 COLUMNS = ("impl", "status", "steps", "steps_per_s", "samples_per_s", "peak_gib",
            "data_wait", "val_epe", "val_d1", "first_loss", "final_loss")
@@ -103,7 +105,9 @@ def main() -> int:
     p.add_argument("--device", default="auto")
     p.add_argument("--data-seconds", type=float, default=10.0,
                    help="time the data pipeline alone this long first (0: skip)")
-    p.add_argument("--out", default=str(REPO / "bench" / "results"))
+    p.add_argument("--out", type=Path, default=REPO / "runs" / "bench_train",
+                   help="folder of the runs' log folders and output")
+    p.add_argument("--results-dir", type=Path, help="default: bench/results/<device-slug>")
     p.add_argument("--quick", action="store_true",
                    help="CPU smoke run: tiny model, 3 steps, crop 32x64")
     args = p.parse_args(argv)
@@ -111,12 +115,14 @@ def main() -> int:
         args.steps, args.batch_size, args.crop, args.maxdisp = 3, 2, "32x64", 16
         args.amp, args.device, args.val_samples, args.data_seconds = "none", "cpu", 2, 1.0
         extra = ["--model", "gwcnet-g", "--base-channels", "2", *extra]
-    out = Path(args.out)
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available()
                           else "cpu" if args.device == "auto" else args.device)
     workers = default_workers(None, device)
-    result = {"settings": vars(args) | {"extra": extra, "workers": workers}, "runs": []}
+    settings = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    result = {"settings": settings | {"extra": extra, "workers": workers},
+              "commit": source_commit(REPO), "runs": []}
     if args.data_seconds > 0:
         rate = data_throughput(parse_size(args.crop), args.maxdisp, args.batch_size, workers,
                                args.data_seconds)
@@ -128,8 +134,9 @@ def main() -> int:
     print("|" + "---|" * len(COLUMNS))
     for r in result["runs"]:
         print("| " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |")
-    name = next((r["device"] for r in result["runs"] if "device" in r), device.type)
-    path = out / f"train_{re.sub(r'[^A-Za-z0-9]+', '-', name).strip('-').lower()}.json"
+    results_dir = args.results_dir or device_dir(device_name(device.type))
+    results_dir.mkdir(parents=True, exist_ok=True)
+    path = results_dir / "train.json"
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(f"results: {path}")
     return 0 if all(not r["status"].startswith("error") for r in result["runs"]) else 1

@@ -1,5 +1,5 @@
 """The source distribution holds everything a build from it needs (pip install of the sdist),
-and the package has one version."""
+the package has one version, and no measured results ship."""
 
 import subprocess
 import sys
@@ -32,6 +32,12 @@ def test_sdist_has_every_source_and_header(sdist_members):
     missing = sorted(p.relative_to(ROOT).as_posix() for p in needed
                      if p.relative_to(ROOT).as_posix() not in sdist_members)
     assert not missing, f"missing from the sdist: {missing}"
+
+
+def test_sdist_has_no_results(sdist_members):
+    """Measured results stay in the repository: the sdist ships the benchmarks, not their output."""
+    assert "bench/bench_ops.py" in sdist_members
+    assert not [m for m in sdist_members if m.startswith("bench/results/")]
 
 
 def test_sdist_has_the_python_packages(sdist_members):
