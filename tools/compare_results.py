@@ -1,11 +1,13 @@
 """Compares two bench_ops.py result files and prints the comparison as a Markdown table.
 
+Use it to judge a kernel change (this tree's ops.json against the one before it, timed on
+the same machine: tools/gpu_check.sh with BASE does both) or to write a README table.
+
     python tools/compare_results.py NEW.json [--base OLD.json] [--impl fused] [--csv OUT.csv]
 
 Prints one row per case of NEW (shape, op, dtype, pass), each time as "µs (% of floor)", and
 for cases that OLD also has, OLD's time and NEW's speedup over it.  --csv writes NEW's rows
-as CSV with bench_ops.py's columns; the device tool returns at most 8 files, so device runs
-keep only the JSON.
+as CSV with bench_ops.py's columns (for a JSON whose CSV was not kept).
 """
 
 from __future__ import annotations

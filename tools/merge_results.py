@@ -2,6 +2,10 @@
 dtype) into one: OUT_DIR/<the first file's name>, rows in the order given, the first run's
 meta with each run's measured copy bandwidth under "copy_bandwidth_GBps_runs".
 
+Use it where rows are measured in several processes, as the torch.compile(reference) rows
+are (tools/gpu_check.sh with COMPILE=1: one process per shape keeps each compile's memory
+and caches to itself).
+
     python tools/merge_results.py OUT_DIR A.json B.json ...
 """
 import json

@@ -1,7 +1,9 @@
 """Where the time of a fused op's forward+backward goes, on the GPU: the step's wall time
 (CUDA events, as bench_ops.py measures it), the backward op called alone, and the kernels
 torch.profiler sees in the step with their device times.  A step slower than its kernels'
-sum points at gaps (host work, synchronisation); an unexpected kernel, at extra work.
+sum points at gaps (host work, synchronisation); an unexpected kernel, at extra work.  Use
+it when a fwd+bwd row of bench_ops.py is slower than its forward and backward kernels
+would make it, or to see what else a step launches.
 
     python tools/profile_steps.py [--ops gwc_volume,concat_volume,cost_volume,soft_argmin]
 """

@@ -1,6 +1,8 @@
 """NumPy emulation of the thread index logic of the concat_volume CUDA kernels
 (csrc/cuda/concat_volume_kernel.cu), for checking changes to that logic on a machine
-without a GPU.
+without a GPU.  Use it when changing the kernels' thread mapping, vector paths or bounds:
+change the emulation the same way, then run it (it mirrors the kernels by hand, so it
+tests only what is kept in step with them).
 
 Each emulated thread does what the kernel's thread does, in the same order: the same
 vector starts, the same choice between the aligned, funnel-shifted and term-by-term paths,
@@ -8,8 +10,8 @@ the same loop bounds.  The alignment and in-row claims of the kernel's comments 
 asserted, and both paths are compared exactly (integer-valued inputs) with the formula.
 The word arithmetic of shift_words, the funnel shift of both kernels (two whole 16-byte
 loads, then 32-bit word selects and byte permutes), is checked byte for byte against the
-element shift.  The kernels themselves are tested on a GPU by tests/test_ops.py.
-Run: python concat_emulation.py
+element shift.  The kernels themselves are tested on a GPU by tests/test_concat_volume.py.
+Run: python tools/emulate_concat_volume.py
 """
 import itertools
 

@@ -1,12 +1,13 @@
-"""Bit-for-bit comparison of two builds of the gwc_volume CUDA kernels (issue 3).
+"""Bit-for-bit comparison of two builds of gwc_volume and cost_volume.
 
-A kernel change that keeps every output's summation order (a new thread mapping, copy or
-loop structure) must give the same bits as the kernel before it.  Both builds register the
+Use it for a kernel change that keeps every output's summation order (a new thread mapping,
+copy or loop structure): such a change must give the same bits as the kernel before it, on
+the device it targets.  tools/gpu_check.sh runs it with BASE set.  Both builds register the
 same torch ops, so each runs in its own process:
 
-  PYTHONPATH=TREE_A python gwc_ab.py --save a.pt
-  PYTHONPATH=TREE_B python gwc_ab.py --save b.pt
-  python gwc_ab.py --compare a.pt b.pt        (exit status 1 on any difference)
+  PYTHONPATH=TREE_A python tools/bitwise_ab.py --save a.pt
+  PYTHONPATH=TREE_B python tools/bitwise_ab.py --save b.pt
+  python tools/bitwise_ab.py --compare a.pt b.pt        (exit status 1 on any difference)
 
 --save writes, for every case below, two digests of the bits of gwc_volume's forward and
 both input gradients (for a fixed random output gradient), and of cost_volume's forward
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 # (B, C, H, W, max_disp, num_groups), beside the test suite's shapes: D > kXT = 128
 MANY_PLANES = [(1, 24, 3, 256, 200, 3), (1, 16, 4, 264, 129, 2)]
 DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]

@@ -1,6 +1,8 @@
 """NumPy emulation of the index logic of the gwc_volume CUDA forward
 (csrc/cuda/gwc_volume_kernel.cu: gwc_forward_kernel and launch_forward), for checking
-changes to that logic on a machine without a GPU.
+changes to that logic on a machine without a GPU.  Use it when changing the forward's tile
+walk, copies or epilogue: change the emulation the same way, then run it (it mirrors the
+kernel by hand, so it tests only what is kept in step with it).
 
 The emulation walks the tiles as the persistent grid does (kXT consecutive pixels of one
 (b, g) plane, kDB disparities, in stages of kCC channels), stages the left and right runs
@@ -10,8 +12,8 @@ with the kernel's indices, and writes the outputs with the kernel's epilogue: th
 of the thread's pixels stepped with wrap-around, x < d set to 0, the bounds of the last
 run of the plane, and the short path of warps whose threads are all interior.  Inputs are
 integer-valued, so the result is compared exactly with the formula, and every output
-element must be written once.  The kernel itself is tested on a GPU by tests/test_ops.py.
-Run: python gwc_fwd_emulation.py
+element must be written once.  The kernel itself is tested on a GPU by tests/test_gwc_volume.py.
+Run: python tools/emulate_gwc_forward.py
 """
 
 import numpy as np
