@@ -115,10 +115,10 @@ def median_time(fn, device: str, reps: int, warmup: int, flush: bool = True, l2:
     never wrote, while fn's own last writes stay in the L2, unpaid.  For an op that writes
     more than the L2 the two about cancel; one that mostly reads (the concat backward: 71
     MB read, 1.5 MB written at Scene Flow's bf16 shape) is charged for bytes that are not
-    its own (about 10 us of 42 on an H100, bench/NOTES.md).  "paid" starts from a clean L2 (the flush buffer read
-    after it is written) and ends the timing after another read of the buffer, which
-    writes fn's dirty lines back, less that read's own time from a clean L2 (measured once
-    per device): each byte fn moves is counted once, and no other."""
+    its own (about 10 us of 42 on an H100, bench/NOTES.md).  "paid" starts from a clean L2
+    (the flush buffer read after it is written) and ends the timing after another read of
+    the buffer, which writes fn's dirty lines back, less that read's own time from a clean
+    L2 (measured once per device): each byte fn moves is counted once, and no other."""
     if l2 not in L2_MODES:
         raise ValueError(f"median_time: l2 must be one of {L2_MODES}, got {l2!r}")
     for _ in range(warmup):

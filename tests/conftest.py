@@ -154,6 +154,16 @@ def grads(fn, inputs, grad_out):
     return [x.grad for x in inputs]
 
 
+def assert_grads_as_precise_as_reference(fn, ref_fn, inputs, grad_out):
+    """fn's input gradients for grad_out, each at least as accurate (vs ref_fn in float64)
+    as ref_fn's run on the CPU in the inputs' dtype (assert_close_as_precise_as_reference)."""
+    ours = grads(fn, inputs, grad_out)
+    ref64 = grads(ref_fn, [to_reference_dtype(t) for t in inputs], grad_out.double().cpu())
+    ref = grads(ref_fn, [t.cpu() for t in inputs], grad_out.cpu())
+    for o, r, r64 in zip(ours, ref, ref64):
+        assert_close_as_precise_as_reference(o.cpu(), r, r64)
+
+
 def assert_compiled_matches_eager(fn, inputs, dynamic):
     """torch.compile(fn, fullgraph=True) (inductor, or aot_eager with dynamic shapes) gives
     eager's outputs and input gradients."""

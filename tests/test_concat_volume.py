@@ -16,13 +16,11 @@ from conftest import (
     VOLUME_GRAD_SHAPES,
     VOLUME_SHAPE_IDS,
     VOLUME_SHAPES,
-    assert_close_as_precise_as_reference,
+    assert_grads_as_precise_as_reference,
     assert_rows_match_op_on_rows,
     at_storage_offset_one,
-    grads,
     make_features,
     require_memory,
-    to_reference_dtype,
 )
 
 import gwc_ops
@@ -61,12 +59,9 @@ def test_concat_volume_backward_matches_reference(device, dtype, contiguous, sha
     grad_out = torch.randn(b, 2 * c, d, h, w, dtype=torch.float64).to(device=device, dtype=dtype)
     if contiguous == "offset":
         grad_out = at_storage_offset_one(grad_out)
-    ours = grads(lambda x, y: gwc_ops.concat_volume(x, y, d), (left, right), grad_out)
-    f = lambda x, y: reference.concat_volume(x, y, d)  # noqa: E731
-    ref64 = grads(f, [to_reference_dtype(t) for t in (left, right)], grad_out.double().cpu())
-    ref = grads(f, [left.cpu(), right.cpu()], grad_out.cpu())
-    for o, r, r64 in zip(ours, ref, ref64):
-        assert_close_as_precise_as_reference(o.cpu(), r, r64)
+    assert_grads_as_precise_as_reference(
+        lambda x, y: gwc_ops.concat_volume(x, y, d), lambda x, y: reference.concat_volume(x, y, d), [left, right], grad_out
+    )
 
 
 @pytest.mark.parametrize("case", [0, 1, 2, 3, 4, 5])

@@ -18,9 +18,9 @@ from conftest import (
     VOLUME_SHAPE_IDS,
     VOLUME_SHAPES,
     assert_close_as_precise_as_reference,
+    assert_grads_as_precise_as_reference,
     assert_rows_match_op_on_rows,
     at_storage_offset_one,
-    grads,
     make_features,
     require_memory,
     to_reference_dtype,
@@ -66,12 +66,9 @@ def test_gwc_volume_backward_matches_reference(device, dtype, contiguous, shape)
     grad_out = torch.randn(b, g, d, h, w, dtype=torch.float64).to(device=device, dtype=dtype)
     if contiguous == "offset":
         grad_out = at_storage_offset_one(grad_out)
-    ours = grads(lambda x, y: gwc_ops.gwc_volume(x, y, d, g), (left, right), grad_out)
-    f = lambda x, y: reference.gwc_volume(x, y, d, g)  # noqa: E731
-    ref64 = grads(f, [to_reference_dtype(t) for t in (left, right)], grad_out.double().cpu())
-    ref = grads(f, [left.cpu(), right.cpu()], grad_out.cpu())
-    for o, r, r64 in zip(ours, ref, ref64):
-        assert_close_as_precise_as_reference(o.cpu(), r, r64)
+    assert_grads_as_precise_as_reference(
+        lambda x, y: gwc_ops.gwc_volume(x, y, d, g), lambda x, y: reference.gwc_volume(x, y, d, g), [left, right], grad_out
+    )
 
 
 def test_double_backward_raises():
