@@ -32,7 +32,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import statistics
 import sys
 import time
@@ -49,6 +48,7 @@ from gwcnet.checkpoint import load_model  # noqa: E402
 from gwcnet.demo import _resize, _upsample_disparity, load_motorcycle  # noqa: E402
 from gwcnet.metrics import valid_mask  # noqa: E402
 from gwcnet.predict import WEIGHTS_ENV, predict  # noqa: E402
+from result_files import result_stem  # noqa: E402  (bench/, this folder)
 
 CONFIGS = {"reference": ("reference", False), "modules": ("fused", False), "fast": ("fused", True)}
 
@@ -79,7 +79,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--no-bf16", action="store_true",
                    help="skip the bf16 run (slow on CPUs without bfloat16 instructions)")
     p.add_argument("--quick", action="store_true", help="--scale 0.5 --maxdisp 96 --reps 1")
-    p.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--out-dir", type=Path, help="default: bench/results/<device-slug>")
     args = p.parse_args(argv)
     if args.quick:
         args.scale, args.maxdisp, args.reps = 0.5, 96, 1
@@ -149,9 +149,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     print("numerics: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                    for k, v in numerics.items()))
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
-    slug = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / f"demo_{slug}{'-quick' if args.quick else ''}.json"
+    out = result_stem("demo", device.type, args.out_dir, args.quick).with_suffix(".json")
     env = {"torch": torch.__version__, "device_name": name, "threads": torch.get_num_threads(),
            "cpu": platform.processor() or platform.machine(), "size": [w, h],
            "scale": args.scale, "maxdisp": model.maxdisp, "reps": args.reps}

@@ -20,8 +20,8 @@ the package read the same flags).  Without ``--loadckpt`` the weights are
 ``gwcnet.export.untrained_model``'s: random, but with matching costs of order 1, so that the
 comparison is not dominated by near-ties of a saturated softmax.
 
-Results: a table on stdout and ``<out-dir>/export_<device-slug>.csv`` / ``.json`` (``--quick``
-appends ``-quick``) with the environment.
+Results: a table on stdout and ``export.csv`` / ``.json`` (``--quick``: ``export-quick``) with
+the environment, in ``bench/results/<device-slug>/`` or ``--out-dir``.
 
 Examples::
 
@@ -90,7 +90,7 @@ def _parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     p.add_argument("--tf32", action="store_true", help="allow TF32 in the fp32 runs")
     p.add_argument("--keep-packages", type=Path, metavar="DIR",
                    help="write the packages there (default: a temporary folder, deleted)")
-    p.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--out-dir", type=Path, help="default: bench/results/<device-slug>")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 128x64 and 160x96, fp32, 2 reps after 1 warm-up "
                         "(explicit options still win)")
@@ -306,7 +306,7 @@ def _bench(args) -> int:
             failed |= not all(r["shape_ok"] for r in package_rows)
             rows += package_rows
     _print_table(rows)
-    _write(rows, env, args, write_csv, bench_model._slug)
+    _write(rows, env, args, write_csv)
     return 1 if failed else 0
 
 
@@ -340,11 +340,11 @@ def _print_table(rows: List[dict]) -> None:
               f"{all(loaded)}")
 
 
-def _write(rows, env, args, write_csv, slug) -> None:
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"export_{slug(env['device_name'] if env['device'] != 'cpu' else 'cpu')}"
-    stem += "-quick" if args.quick else ""
-    csv_path, json_path = args.out_dir / f"{stem}.csv", args.out_dir / f"{stem}.json"
+def _write(rows, env, args, write_csv) -> None:
+    from result_files import result_stem
+
+    stem = result_stem("export", torch.device(env["device"]).type, args.out_dir, args.quick)
+    csv_path, json_path = stem.with_suffix(".csv"), stem.with_suffix(".json")
     env_columns = {key: env[key] for key in ("torch", "cuda", "device_name")}
     write_csv(csv_path, [{**row, **env_columns} for row in rows])
     json_path.write_text(json.dumps({"environment": env, "results": rows}, indent=2) + "\n")

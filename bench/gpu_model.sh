@@ -84,14 +84,14 @@ cp "$WORK"/model.json "$OUT"/ 2>/dev/null
 tail -32 "$LOG"
 
 step profile 90 python bench/profile_model.py "${PROFILE_ARGS[@]}" --out-dir "$WORK/profile"
-cp "$WORK"/profile/profile_*.json "$OUT"/profile.json 2>/dev/null
+cp "$WORK"/profile/profile.json "$OUT"/profile.json 2>/dev/null
 
 step bench_train 75 python bench/bench_train.py --impls fused "${TRAIN_ARGS[@]}" \
-  --out "$WORK/train"
-cp "$WORK"/train/train_*.json "$OUT"/train.json 2>/dev/null
+  --out "$WORK/train" --results-dir "$WORK/train"
+cp "$WORK"/train/train.json "$OUT"/train.json 2>/dev/null
 
 step demo 45 python bench/bench_demo.py "${DEMO_ARGS[@]}" --out-dir "$WORK/demo"
-cp "$WORK"/demo/demo_*.json "$OUT"/demo.json 2>/dev/null
+cp "$WORK"/demo/demo.json "$OUT"/demo.json 2>/dev/null
 
 if [[ ${COMPILE:-0} == 1 ]]; then
   step compile 160 python bench/bench_model.py --impls fused --variants default,compile \

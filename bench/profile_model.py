@@ -19,7 +19,7 @@ On the CPU (``--device cpu``, with ``--quick`` a smoke run of the script) the CP
 self time is classified instead, by ATen operator name.
 
 Prints one table (ms per step and share per family and case) and the top kernels of each case,
-and writes ``<out-dir>/profile_<device>.json``.
+and writes ``profile.json`` in ``bench/results/<device-slug>/`` or ``--out-dir``.
 
 Examples::
 
@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gwcnet  # noqa: E402
 from gwcnet.model import disparity_loss  # noqa: E402
+from result_files import result_stem  # noqa: E402  (bench/, this folder)
 
 FAMILIES = [
     ("gwc_ops", r"gwc_ops"),
@@ -200,7 +201,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--top", type=int, default=12, help="kernels listed per case")
     p.add_argument("--quick", action="store_true", help="tiny cases (smoke run)")
-    p.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--out-dir", type=Path, help="default: bench/results/<device-slug>")
     args = p.parse_args(argv)
     args.maxdisp = args.maxdisp or (48 if args.quick else 192)
     paths = [t.strip() for t in args.paths.split(",") if t.strip()]
@@ -210,9 +211,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
-    slug = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / f"profile_{slug}{'-quick' if args.quick else ''}.json"
+    out = result_stem("profile", device.type, args.out_dir, args.quick).with_suffix(".json")
     env = {"torch": torch.__version__, "cuda": torch.version.cuda, "device_name": name,
            "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available()
            else None}
