@@ -4,6 +4,8 @@
 #
 #   bash bench/gpu_model.sh            # writes $OUT (default ./gpu_model_out)
 #   COMPILE=1 bash bench/gpu_model.sh  # also torch.compile inference rows, if time is left
+#   STEPS=model,profile bash bench/gpu_model.sh  # only those steps (of model, profile,
+#                                                # train, demo, compile, pytest)
 #   QUICK=1 bash bench/gpu_model.sh    # the same steps on the CPU at toy sizes (a dry run)
 #
 # Steps, each with its own time limit (a step that runs out is cut and the next one runs):
@@ -32,6 +34,8 @@ START=$(date +%s)
 export PYTHONPATH=$ROOT${PYTHONPATH:+:$PYTHONPATH}
 cd "$ROOT" || exit 1
 
+# want NAME: whether STEPS (default: all) names the step.
+want() { [[ ",${STEPS:-model,profile,train,demo,compile,pytest}," == *",$1,"* ]]; }
 left() { echo $(( BUDGET - ($(date +%s) - START) )); }
 # step NAME LIMIT CMD...: run CMD with at most LIMIT seconds (less if the budget is short).
 step() {
@@ -78,28 +82,28 @@ else
 fi
 
 # The reference rows first: every ratio needs them, and a step cut short keeps what it did.
-step bench_model 250 python bench/bench_model.py --impls reference,fused "${MODEL_ARGS[@]}" \
+want model && step bench_model 250 python bench/bench_model.py --impls reference,fused "${MODEL_ARGS[@]}" \
   --out-dir "$WORK" --name model
 cp "$WORK"/model.json "$OUT"/ 2>/dev/null
 tail -32 "$LOG"
 
-step profile 90 python bench/profile_model.py "${PROFILE_ARGS[@]}" --out-dir "$WORK/profile"
+want profile && step profile 90 python bench/profile_model.py "${PROFILE_ARGS[@]}" --out-dir "$WORK/profile"
 cp "$WORK"/profile/profile.json "$OUT"/profile.json 2>/dev/null
 
-step bench_train 75 python bench/bench_train.py --impls fused "${TRAIN_ARGS[@]}" \
+want train && step bench_train 75 python bench/bench_train.py --impls fused "${TRAIN_ARGS[@]}" \
   --out "$WORK/train" --results-dir "$WORK/train"
 cp "$WORK"/train/train.json "$OUT"/train.json 2>/dev/null
 
-step demo 45 python bench/bench_demo.py "${DEMO_ARGS[@]}" --out-dir "$WORK/demo"
+want demo && step demo 45 python bench/bench_demo.py "${DEMO_ARGS[@]}" --out-dir "$WORK/demo"
 cp "$WORK"/demo/demo.json "$OUT"/demo.json 2>/dev/null
 
-if [[ ${COMPILE:-0} == 1 ]]; then
+if [[ ${COMPILE:-0} == 1 ]] && want compile; then
   step compile 160 python bench/bench_model.py --impls fused --variants default,compile \
     --modes infer "${COMPILE_ARGS[@]}" --out-dir "$WORK" --name model_compile
   cp "$WORK"/model_compile.json "$OUT"/ 2>/dev/null
 fi
 
-step pytest 170 python -m pytest -q -p no:cacheprovider tests/test_fast_path.py \
+want pytest && step pytest 170 python -m pytest -q -p no:cacheprovider tests/test_fast_path.py \
   tests/test_model.py "${TEST_ARGS[@]}"
 tail -5 "$LOG"
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 from pathlib import Path
 from typing import Sequence
 
@@ -44,6 +45,7 @@ __all__ = [
     "ListDataset",
     "SyntheticDataset",
     "collate",
+    "worker_init",
     "open_dataset",
 ]
 
@@ -243,6 +245,18 @@ class SyntheticDataset(StereoDataset):
 
 
 # ------------------------------------------------------------------------------------ batching
+
+def worker_init(worker_id: int) -> None:
+    """``worker_init_fn`` of the loaders: data workers ignore SIGINT and SIGTERM.
+
+    A terminal's Ctrl-C and a batch scheduler's time limit signal every process of the job,
+    workers included; a worker that died of it would fail the loader under the main process
+    while it writes its last checkpoint or report. The main process alone handles the
+    signal and shuts its workers down (they also exit when it dies).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
 
 def collate(samples: list[dict]) -> dict:
     """Batch samples: tensors are stacked, numbers become tensors, strings stay lists.

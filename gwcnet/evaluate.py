@@ -32,7 +32,8 @@ from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from .cli import check_maxdisp_fits, fraction, non_negative_int, positive_int, prepare_output_dir
-from .datasets import DATASETS, DEFAULT_PROTOCOL, StereoDataset, collate, open_dataset
+from .datasets import (DATASETS, DEFAULT_PROTOCOL, StereoDataset, collate, open_dataset,
+                       worker_init)
 from .io import write_kitti_disparity
 from .lists import add_discovery_arguments
 from .metrics import METRIC_NAMES, MetricAverager
@@ -99,7 +100,8 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
     if max_images is not None and max_images < len(dataset):
         dataset = Subset(dataset, range(max_images))
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers,
-                        collate_fn=collate, pin_memory=device.type == "cuda")
+                        collate_fn=collate, pin_memory=device.type == "cuda",
+                        worker_init_fn=worker_init)
     averager = MetricAverager(min_valid_ratio)
     per_image: list[dict] = []
     unreadable: list[str] = []

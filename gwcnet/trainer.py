@@ -53,7 +53,7 @@ from tqdm import tqdm
 
 from .checkpoint import Checkpoint, CheckpointError, model_from_checkpoint, read_checkpoint, \
     save_model
-from .datasets import DEFAULT_PROTOCOL, SyntheticDataset, collate, open_dataset
+from .datasets import DEFAULT_PROTOCOL, SyntheticDataset, collate, open_dataset, worker_init
 from .distributed import Runtime, all_gather_floats, all_reduce, barrier
 from .evaluate import DEFAULT_SPLIT, default_workers, evaluate_dataset, synthetic_config
 from .metrics import MetricAverager
@@ -350,7 +350,7 @@ class Trainer:
         return DataLoader(self.train_set, batch_size=self.local_batch, sampler=self.sampler,
                           num_workers=self.workers, collate_fn=collate,
                           pin_memory=self.rt.device.type == "cuda",
-                          persistent_workers=self.workers > 0)
+                          persistent_workers=self.workers > 0, worker_init_fn=worker_init)
 
     def train_step(self, batch: dict, stop_requested) -> dict:
         """One optimizer step on this process's part of a global batch.
