@@ -18,7 +18,8 @@ what it computes (up to rounding):
   parameters and buffers at every call, so nothing can go stale after ``load_state_dict``, an
   optimizer step or a device move;
 * everything else (float64, no Triton, eval mode with autograd, SyncBatchNorm or other norm
-  modules, ``torch.compile`` tracing) runs the modules themselves, channels-last.
+  modules, ``torch.compile`` / ``torch.export`` / ``torch.jit.trace`` capturing a graph) runs
+  the modules themselves, channels-last.
 
 :func:`checkpoint` runs a part of the network under activation checkpointing with the
 BatchNorm running statistics updated once, by the forward, not again by the recomputation.
@@ -76,7 +77,7 @@ def kernels_available() -> bool:
 
 
 def _kernels_for(z: Tensor) -> Optional[ModuleType]:
-    if z.dtype not in _KERNEL_DTYPES or torch.compiler.is_compiling():
+    if z.dtype not in _KERNEL_DTYPES or torch.compiler.is_compiling() or torch.jit.is_tracing():
         return None
     if z.device.type == "cuda":
         return _triton_kernels()
@@ -170,7 +171,10 @@ def conv_bn(block: nn.Sequential, x: Tensor, *, relu: bool = False,
         or (residual is not None and residual.requires_grad)
         or any(p.requires_grad for p in (*conv.parameters(), *bn.parameters()))
     )
-    if needs_grad or torch.compiler.is_compiling():
+    # A graph being captured (torch.compile / torch.export, torch.jit.trace) gets the modules:
+    # the compilers fold BatchNorm themselves, and TorchScript cannot record oneDNN's fused
+    # convolutions (their Scalar?[] arguments).
+    if needs_grad or torch.compiler.is_compiling() or torch.jit.is_tracing():
         return _modules_path(conv, bn, x, relu, residual)
     return _bn_eval(conv, bn, x, relu, residual)
 

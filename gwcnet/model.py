@@ -393,7 +393,8 @@ class GwcNet(nn.Module):
         """left, right: [B, 3, H, W] -> list of [B, H, W] disparities (see the class doc)."""
         self._check_inputs(left, right)
         if (self.cuda_graphs and left.is_cuda and not self.training
-                and not torch.is_grad_enabled() and not torch.compiler.is_compiling()):
+                and not torch.is_grad_enabled() and not torch.compiler.is_compiling()
+                and not torch.jit.is_tracing()):
             return graphs.cache_for(self)(self, self._forward, left, right)
         return self._forward(left, right)
 

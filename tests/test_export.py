@@ -41,6 +41,10 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*axis name:UserWarning")
 # Largest |ONNX Runtime - eager| of the whole network, in pixels (float32 rounding of two
 # convolution libraries, amplified by the network: about 5e-4 px measured).
 MODEL_TOL_PX = 1e-3
+# A captured graph (torch.export, torch.jit.trace) runs BatchNorm after each convolution where
+# eager inference folds it into the convolution's weights (gwcnet.layers): the same function,
+# rounded differently (up to 5e-5 px seen on the tiny model, outputs up to 32 px).
+GRAPH_TOL = dict(atol=1e-5, rtol=1e-5)
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -345,7 +349,7 @@ def test_export_program_dynamic_batch_and_size(tiny_model, tmp_path):
     loaded = _run_in_fresh_process("pt2", path, pairs, tmp_path)
     assert loaded["gwcnet_imported"] is False
     for got, expected in zip(loaded["outputs"], _eager(tiny_model, pairs)):
-        torch.testing.assert_close(got, expected, atol=1e-5, rtol=0)
+        torch.testing.assert_close(got, expected, **GRAPH_TOL)
 
 
 def test_export_program_fixed_size_rejects_other_sizes(tiny_model):
@@ -356,7 +360,7 @@ def test_export_program_fixed_size_rejects_other_sizes(tiny_model):
     left, right = _stereo_pair(1, 32, 64)
     with torch.no_grad():
         torch.testing.assert_close(program.module()(left, right), tiny_model(left, right)[0],
-                                   atol=1e-5, rtol=0)
+                                   **GRAPH_TOL)
     with pytest.raises(Exception, match="shape|size|Guard"):
         program.module()(*_stereo_pair(1, 48, 64))
 
@@ -395,7 +399,7 @@ def test_torchscript_trace_follows_batch_and_size(tiny_model, tmp_path):
     pairs = [_stereo_pair(1, 32, 48), _stereo_pair(3, 48, 80)]
     with torch.no_grad():
         for (left, right), expected in zip(pairs, _eager(tiny_model, pairs)):
-            assert torch.equal(loaded(left, right), expected)
+            torch.testing.assert_close(loaded(left, right), expected, **GRAPH_TOL)
 
 
 @pytest.mark.filterwarnings("ignore::FutureWarning", "ignore::torch.jit.TracerWarning")

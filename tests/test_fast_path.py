@@ -395,23 +395,26 @@ def test_cuda_graphs_replay_the_eager_forward_and_follow_new_weights(amp):
     with torch.no_grad():
         for p in other.parameters():
             p.add_(0.05 * torch.randn_like(p))
-    sizes = [(64, 128), (32, 64)]
-    with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-        for h, w in sizes:
-            left, right = _pair(1, h, w, device="cuda")
-            eager = model(left, right)[0]
-            model.cuda_graphs = True
-            graphed = [model(left, right)[0] for _ in range(3)]
-            model.cuda_graphs = False
-            for g in graphed:
-                torch.testing.assert_close(g, eager, rtol=1e-5, atol=1e-4)
-        # New weights, copied in place: the captured graph reads them.
-        model.load_state_dict(other.state_dict())
-        eager = model(left, right)[0]
-        model.cuda_graphs = True
-        graphed = model(left, right)[0]
+
+    def run(left, right, graphed):
+        model.cuda_graphs = graphed
+        # An autocast region per call: autocast keeps its bfloat16 casts of the parameters
+        # until the region ends, so an eager call in the same region after load_state_dict
+        # would read the old weights (the graph's capture keeps no such cache).
+        with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            out = model(left, right)[0]
         model.cuda_graphs = False
-    torch.testing.assert_close(graphed, eager, rtol=1e-5, atol=1e-4)
+        return out
+
+    for h, w in [(64, 128), (32, 64)]:
+        left, right = _pair(1, h, w, device="cuda")
+        eager = run(left, right, False)
+        for _ in range(3):
+            torch.testing.assert_close(run(left, right, True), eager, rtol=1e-5, atol=1e-4)
+    # New weights, copied in place: the captured graph reads them.
+    model.load_state_dict(other.state_dict())
+    eager = run(left, right, False)
+    torch.testing.assert_close(run(left, right, True), eager, rtol=1e-5, atol=1e-4)
 
 
 def test_command_line_switches_reach_the_model():
