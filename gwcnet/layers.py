@@ -171,10 +171,12 @@ def conv_bn(block: nn.Sequential, x: Tensor, *, relu: bool = False,
         or (residual is not None and residual.requires_grad)
         or any(p.requires_grad for p in (*conv.parameters(), *bn.parameters()))
     )
-    # A graph being captured (torch.compile / torch.export, torch.jit.trace) gets the modules:
-    # the compilers fold BatchNorm themselves, and TorchScript cannot record oneDNN's fused
-    # convolutions (their Scalar?[] arguments).
-    if needs_grad or torch.compiler.is_compiling() or torch.jit.is_tracing():
+    # A graph being captured (torch.compile / torch.export, torch.jit.trace) gets plain ATen
+    # ops: the compilers fold BatchNorm themselves, and TorchScript cannot record oneDNN's
+    # fused convolutions (their Scalar?[] arguments).
+    if torch.compiler.is_compiling() or torch.jit.is_tracing():
+        return _bn_eval_captured(conv, bn, x, relu, residual)
+    if needs_grad:
         return _modules_path(conv, bn, x, relu, residual)
     return _bn_eval(conv, bn, x, relu, residual)
 
@@ -258,6 +260,25 @@ def _folded(conv: nn.Module, bn: nn.Module):
         bias = bias + conv.bias.to(dtype) * scale
     out = conv.weight.dtype
     return (w * scale.view(shape)).to(out), bias.to(out)
+
+
+def _bn_eval_captured(conv: nn.Module, bn: nn.Module, x: Tensor, relu: bool,
+                      residual: Optional[Tensor]) -> Tensor:
+    """The modules' eval-mode forward for a graph being captured. On CUDA (bfloat16 aside)
+    the BatchNorm is ``aten._native_batch_norm_legit_no_training``, the core op nn.BatchNorm
+    decomposes to, instead of ``aten.batch_norm``: the latter's choice of cuDNN tests the
+    batch size (at most 65535 in eval mode, where the feature extraction's batch is twice the
+    model's) and the element count, which would bound a dynamic batch, height and width of
+    ``torch.export`` (float32 export then fails with "Expected op to be '=='")."""
+    z = conv(x)
+    if not z.is_cuda or z.dtype == torch.bfloat16:
+        return _modules_path(lambda t: t, bn, z, relu, residual)
+    y = torch.ops.aten._native_batch_norm_legit_no_training(
+        z, bn.weight, bn.bias, bn.running_mean, bn.running_var, 0.0, bn.eps
+    )[0]
+    if residual is not None:
+        y = y + residual
+    return F.relu(y) if relu else y
 
 
 def _mkldnn_ok(x: Tensor) -> bool:

@@ -365,6 +365,21 @@ def test_export_program_fixed_size_rejects_other_sizes(tiny_model):
         program.module()(*_stereo_pair(1, 48, 64))
 
 
+@pytest.mark.skipif(not torch.backends.cuda.is_built(), reason="torch is a CPU build")
+def test_export_program_of_a_cuda_model_keeps_batch_and_size_dynamic():
+    # No GPU needed: the model's CUDA tensors are fake. On CUDA, aten.batch_norm's choice of
+    # cuDNN tests the batch size, which bounded the dynamic batch (float32 export failed).
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    model = untrained_model(maxdisp=32, base_channels=2)
+    with FakeTensorMode(allow_non_fake_inputs=True):
+        program = export_program(model.to_empty(device="cuda"))
+    left = next(n for n in program.graph.nodes if n.op == "placeholder" and n.name == "left")
+    shape = left.meta["val"].shape
+    assert left.meta["val"].device.type == "cuda"
+    assert [isinstance(d, torch.SymInt) for d in shape] == [True, False, True, True]
+
+
 def test_export_arguments_are_checked(tiny_model, tmp_path):
     with pytest.raises(ValueError, match="size must be"):
         export_program(tiny_model, size=(40, 64))
