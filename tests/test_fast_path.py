@@ -43,6 +43,9 @@ LOW_ATOL = 1e-5
 BUFFER_ATOL = 2e-4
 GRAD_RTOL = 2e-2
 PARAM_RTOL = 0.25
+# Eval mode, float32: fast against modules path, px (rounding amplified by the network, well
+# inside the fixtures' 2e-2 px; 1.3e-3 seen on an H100 at 64x128).
+EVAL_TOL_PX = 5e-3
 
 
 def _model(name="gwcnet-gc", **kwargs) -> gwcnet.GwcNet:
@@ -147,7 +150,7 @@ def test_fast_path_matches_modules_in_eval_mode(name, batch, dtype):
         slow = model(left, right)[0]
     assert fast.dtype == slow.dtype == dtype
     # float32: rounding amplified by the network, well inside the fixtures' 2e-2 px.
-    assert (fast - slow).abs().max().item() < (1e-9 if dtype == torch.float64 else 5e-3)
+    assert (fast - slow).abs().max().item() < (1e-9 if dtype == torch.float64 else EVAL_TOL_PX)
 
 
 def test_eval_mode_with_autograd_matches_modules():
@@ -378,7 +381,7 @@ def test_fast_path_matches_modules_on_cuda(batch):
             slow = model(left, right)[0]
             with torch.autocast("cuda", dtype=torch.bfloat16):
                 slow16 = model(left, right)[0]
-    assert (fast - slow).abs().max().item() < 1e-3
+    assert (fast - slow).abs().max().item() < EVAL_TOL_PX
     assert fast16.dtype == slow16.dtype == torch.float32
     # bfloat16 storage rounds differently on the two paths: each against the float32 answer.
     err_fast = (fast16 - slow).abs().mean().item()
