@@ -15,12 +15,22 @@ export CUDA_HOME MAX_JOBS
 
 .PHONY: demo test build bench cmake-test clean
 
-# The editable install builds the extension, its objects under build/ (setup.py).
+# The editable install builds the extension, its objects under build/ (setup.py); the demo
+# needs only the sgbm extra, the tests the test extra (installed on top, the build kept).
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH_SPEC)" setuptools wheel ninja
-	$(PY) -m pip install -q --no-build-isolation -e ".[test]"
+	$(PY) -m pip install -q --no-build-isolation -e ".[sgbm]"
+	touch $@
+
+# The test extra's requirements, read from pyproject.toml (tomllib, or pip's copy of tomli
+# before Python 3.11).
+TEST_EXTRA = $$($(PY) -c 'import sys, importlib; \
+  toml = importlib.import_module("tomllib" if sys.version_info >= (3, 11) else "pip._vendor.tomli"); \
+  print(" ".join(toml.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["test"]))')
+$(VENV)/.test-installed: $(VENV)/.installed
+	$(PY) -m pip install -q $(TEST_EXTRA)
 	touch $@
 
 # Incremental rebuild of gwc_ops._C (ninja keeps the objects under build/).
@@ -30,7 +40,7 @@ build: $(VENV)/.installed
 demo: build
 	$(PY) -m gwcnet demo
 
-test: build cmake-test
+test: build $(VENV)/.test-installed cmake-test
 	$(PY) -m pytest -q tests
 
 # The same csrc as a libtorch shared library, and its C++ test through ctest; then the

@@ -6,7 +6,8 @@ Which kernels are built:
 - GWC_FORCE_CUDA=1: the CUDA ones in any case, e.g. for a wheel built on a machine without
   a GPU, by default for 8.0;8.6;8.9;9.0+PTX;
 - GWC_FORCE_CPU=1: the CPU ones only.
-TORCH_CUDA_ARCH_LIST, where set, names the CUDA architectures instead.
+TORCH_CUDA_ARCH_LIST, where set, names the CUDA architectures instead. GWC_DEBUG=1 keeps the
+debug information in the host objects.
 
 An editable install (pip install -e) keeps its objects under build/, where
 `python setup.py build_ext --inplace` finds them, so that either rebuilds only what changed.
@@ -54,7 +55,9 @@ def _sources(pattern: str) -> list:
 
 def extensions() -> list:
     sources = _sources("csrc/*.cpp") + _sources("csrc/cpu/*.cpp") + _sources("csrc/autograd/*.cpp")
-    cxx = ["-O3", "-fopenmp"]
+    # No debug information unless GWC_DEBUG=1: Python's own flags ask for it (-g), which
+    # makes the host objects 30x larger and their compilation a third slower.
+    cxx = ["-O3", "-fopenmp", "-g" if _flag("GWC_DEBUG") else "-g0"]
     macros = []
     kwargs = {}
     if _with_cuda():
