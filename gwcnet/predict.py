@@ -35,7 +35,7 @@ from .model import DEFAULT_MAXDISP, MODEL_NAMES, SIZE_MULTIPLE, build_model
 from .ops import IMPLS
 from .pretrained import DEFAULT_PRETRAINED, WeightsNotShipped, load_pretrained
 from .transforms import normalize
-from .utils import Interrupted, autocast, resolve_device, write_json
+from .utils import Interrupted, autocast, interrupts_deferred, resolve_device, write_json
 from .visualize import write_disparity_image, write_error_image
 
 __all__ = [
@@ -445,9 +445,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         for pair, stem in zip(tqdm(pairs, desc="predict", unit="pair", disable=len(pairs) == 1),
                               _output_stems(pairs)):
-            entry = _predict_pair(pair, stem, loaded, args.amp, out_dir, averager, failures)
-            if entry is not None:
-                report.append(entry)
+            _predict_pair(pair, stem, loaded, args.amp, out_dir, averager, failures, report)
     except KeyboardInterrupt as exc:
         write_report("interrupted")
         raise Interrupted(getattr(exc, "signum", signal.SIGINT),
@@ -471,9 +469,10 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _predict_pair(pair: Pair, stem: str, loaded: LoadedModel, amp: str, out_dir: Path,
-                  averager: MetricAverager, failures: List[str]) -> Optional[dict]:
-    """Run and write one (checked) pair; returns its report entry, or None (and the reason in
-    ``failures``) when a file fails to decode."""
+                  averager: MetricAverager, failures: List[str], report: List[dict]) -> None:
+    """Run and write one (checked) pair and append its entry to ``report``, or the reason to
+    ``failures`` when a file fails to decode. A stop during the inference stops at once; one
+    during the writing waits for the pair's files, metrics and entry."""
     try:
         left, right = read_image(pair.left), read_image(pair.right)
         gt = valid = None
@@ -482,15 +481,16 @@ def _predict_pair(pair: Pair, stem: str, loaded: LoadedModel, amp: str, out_dir:
     except (OSError, ValueError) as exc:
         failures.append(str(exc))
         tqdm.write(f"gwcnet predict: warning: {stem} skipped: {exc}", file=sys.stderr)
-        return None
+        return
     disp = predict(loaded.model, left, right, amp=amp)
     entry = {"left": str(pair.left), "right": str(pair.right), "outputs": []}
-    if gt is not None:
-        valid &= valid_mask(gt, loaded.model.maxdisp)
-        (metrics,) = averager.update(disp, gt, valid)
-        entry["gt"] = str(pair.gt)
-        entry["metrics"] = metrics
-        line = format_metrics(metrics) if metrics else "skipped (< 10% valid ground truth)"
-        tqdm.write(f"{stem}: {line}")
-    entry["outputs"] = [str(p) for p in write_prediction(out_dir, stem, disp, gt, valid)]
-    return entry
+    with interrupts_deferred():
+        if gt is not None:
+            valid &= valid_mask(gt, loaded.model.maxdisp)
+            (metrics,) = averager.update(disp, gt, valid)
+            entry["gt"] = str(pair.gt)
+            entry["metrics"] = metrics
+            line = format_metrics(metrics) if metrics else "skipped (< 10% valid ground truth)"
+            tqdm.write(f"{stem}: {line}")
+        entry["outputs"] = [str(p) for p in write_prediction(out_dir, stem, disp, gt, valid)]
+        report.append(entry)

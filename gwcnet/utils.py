@@ -10,15 +10,16 @@ import math
 import os
 import re
 import signal
+import threading
 import uuid
 from pathlib import Path
-from typing import BinaryIO, Callable, List, Optional, Sequence
+from typing import BinaryIO, Callable, Iterator, List, Optional, Sequence
 
 import torch
 
 __all__ = ["AMP_DTYPES", "autocast", "resolve_device", "atomic_write", "atomic_write_text",
            "temporary_path", "remove_stale_temporaries", "json_safe", "write_json",
-           "Interrupted"]
+           "Interrupted", "interrupts_deferred"]
 
 # --amp names -> autocast dtype (None: no autocast).
 AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -162,3 +163,24 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(message)
         self.signum = int(signum)
         self.message = message
+
+
+@contextlib.contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM until the block ends, then raise :class:`Interrupted` for the
+    first one: for work whose files and record must be written together (a predicted pair's
+    outputs and its entry in the report), so that a stop never leaves one without the other.
+    Outside the main thread (where Python delivers no signals) a plain block."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: List[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum))
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if caught:
+        raise Interrupted(caught[0])

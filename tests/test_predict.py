@@ -7,6 +7,8 @@ dozen pixels, so that the whole file runs in seconds on a 2-core CPU.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 
@@ -18,6 +20,7 @@ from torch import nn
 import gwcnet
 from gwcnet import cli, io, visualize
 from gwcnet.predict import predict
+from gwcnet.utils import Interrupted, interrupts_deferred
 
 # The authors' normalisation constants, written out independently of the package.
 MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -341,3 +344,18 @@ def test_demo_untrained_says_so(tmp_path, monkeypatch, capsys):
     assert "UNTRAINED" in captured.err
     assert cli.main(["demo", "--scale", "2"]) == 2
     assert "--scale must be in (0, 1], got 2.0" in capsys.readouterr().err
+
+
+def test_interrupts_deferred_holds_a_signal_until_the_block_ends():
+    # predict writes a pair's files and its report entry under it: a stop waits for both.
+    previous = signal.getsignal(signal.SIGTERM)
+    done = []
+    with pytest.raises(Interrupted) as info:
+        with interrupts_deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            done.append("written")
+    assert done == ["written"] and info.value.signum == signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is previous
+    with interrupts_deferred():  # no signal: a plain block
+        done.append("again")
+    assert done == ["written", "again"]
