@@ -18,8 +18,10 @@ what it computes (up to rounding):
   parameters and buffers at every call, so nothing can go stale after ``load_state_dict``, an
   optimizer step or a device move;
 * everything else (float64, no Triton, eval mode with autograd, SyncBatchNorm or other norm
-  modules, ``torch.compile`` / ``torch.export`` / ``torch.jit.trace`` capturing a graph) runs
-  the modules themselves, channels-last.
+  modules) runs the modules themselves, channels-last; so does a graph being captured
+  (``torch.compile`` / ``torch.export`` / ``torch.jit.trace``), except that its eval-mode
+  BatchNorm on CUDA is the core op nn.BatchNorm decomposes to (see
+  :func:`_bn_eval_captured`).
 
 :func:`checkpoint` runs a part of the network under activation checkpointing with the
 BatchNorm running statistics updated once, by the forward, not again by the recomputation.
