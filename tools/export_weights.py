@@ -20,7 +20,9 @@ Commit the two files.
 ``--summary`` (the run's summary.json) gives the GPU, the training wall time and its final
 validation; ``--gpu-time-s`` overrides the time (e.g. the total of several resumed
 runs); ``--command`` records the command line when it differs from the one rebuilt from the
-checkpoint's options.
+checkpoint's options.  A run in several stages: export its last checkpoint, then export that
+file (a copy of it) again with ``--card JSON``, whose keys (stages, total steps and GPU time,
+the joined curve) replace the card's; the weights stay as they are.
 """
 
 from __future__ import annotations
@@ -118,6 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gpu-time-s", type=float, default=None,
                    help="GPU time of the training in seconds (default: summary's wall time)")
     p.add_argument("--command", default=None, help="the training command, if not the rebuilt one")
+    p.add_argument("--card", type=Path, default=None, metavar="JSON",
+                   help="a JSON object whose keys replace the model card's (a run in several "
+                        "stages: its stages, total steps and GPU time, the whole curve)")
     p.add_argument("--device", default="cpu", help="where to score the export (default cpu)")
     p.add_argument("--impl", default="fused", choices=("fused", "reference"),
                    help="operators to score with (default %(default)s)")
@@ -149,7 +154,17 @@ def main(argv: list[str] | None = None) -> int:
     expected.load_state_dict(model.state_dict(), strict=True)
     expected.eval()
 
-    args = ckpt.extra.get("args", {})
+    # A training checkpoint records its options; an exported file (re-exported to amend its
+    # card) records the recipe they came from.
+    args = ckpt.extra.get("args") or ckpt.extra.get("card", {}).get("recipe", {})
+    card_override = {}
+    if a.card is not None:
+        try:
+            card_override = json.loads(a.card.read_text())
+        except (OSError, ValueError) as exc:
+            p.error(f"--card {a.card}: not a readable JSON file ({exc})")
+        if not isinstance(card_override, dict):
+            p.error(f"--card {a.card}: expected a JSON object, got {type(card_override).__name__}")
     summary = json.loads(a.summary.read_text()) if a.summary else {}
     curve = ([json.loads(line) for line in a.motorcycle_log.read_text().splitlines()
               if line.strip()] if a.motorcycle_log else [])
@@ -188,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         "gwcnet_commit": git_commit(),
         "exported": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
+    card.update(card_override)
 
     out = a.registry.parent / f"{a.name}.fp16.ckpt"
     save_model(model, out, step=ckpt.step,
@@ -203,14 +219,18 @@ def main(argv: list[str] | None = None) -> int:
     registry["models"][a.name] = entry
     tmp = a.registry.with_name(f".{a.registry.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(registry, indent=2) + "\n")
+    # Reload as users will, through the new entry before it replaces the old one: the same
+    # float32 values as the model just scored (which may sit on the scoring device).
+    try:
+        shipped = load_pretrained(a.name, impl="reference", map_location="cpu", registry=tmp)
+        for (key, x), y in zip(shipped.state_dict().items(), expected.state_dict().values()):
+            if x.dtype != y.dtype or not torch.equal(x, y.cpu()):
+                raise SystemExit(f"export_weights: {out} reloads {key} differently ({x.dtype} "
+                                 f"vs {y.dtype}); the registry is left as it was")
+    except BaseException:
+        tmp.unlink()
+        raise
     os.replace(tmp, a.registry)
-
-    # Reload as users will: the same float32 values as the model just scored.
-    shipped = load_pretrained(a.name, impl="reference", map_location="cpu", registry=a.registry)
-    for (key, x), y in zip(shipped.state_dict().items(), expected.state_dict().values()):
-        if x.dtype != y.dtype or not torch.equal(x, y):
-            raise SystemExit(f"export_weights: {out} reloads {key} differently ({x.dtype} vs "
-                             f"{y.dtype}); not shipping it")
     print(f"wrote {out} ({size / 2 ** 20:.1f} MiB, sha256 {entry['sha256'][:16]}...) and the "
           f"entry {a.name!r} of {a.registry}")
     return 0
