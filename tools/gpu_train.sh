@@ -13,6 +13,13 @@
 #   INIT=gwcnet/weights/gwcnet-gc-synthetic.fp16.ckpt LR=2.5e-4 LREPOCHS=2:2 EPOCHS=3 \
 #     bash tools/gpu_train.sh                              # a warm restart from shipped weights
 #
+# The shipped weights came from two stages (bench/NOTES.md, section 9), each stopped by time:
+#   STEPS=2413 bash tools/gpu_train.sh                     # lr 1e-3 throughout (decays at 3000)
+#   RUN=runs/gc-synthetic-2 INIT=gwcnet/weights/gwcnet-gc-synthetic.fp16.ckpt LR=2e-4 \
+#     LREPOCHS=1:2 EPOCHS=2 STEPS=641 bash tools/gpu_train.sh
+# then `tools/export_weights.py COPY.fp16.ckpt --card CARD.json` (COPY: stage 2's export)
+# wrote the card of the whole (both stages, total steps and GPU time, the joined curve).
+#
 # Expects the extension built (pip install -e .).  Where the machine has no scikit-image,
 # GWCNET_SKIMAGE_DATA names a copy of its data files (python -m gwcnet.skimage_data DIR).
 set -uo pipefail
