@@ -151,12 +151,14 @@ def test_fused_matches_reference_forward_and_parameter_gradients(name, device):
         assert (fu - ref).abs().max().item() < 1e-3
     assert fu_grads.keys() == ref_grads.keys()
     # The ops' float32 rounding, amplified by the backward through the network: largest at
-    # the first layers (1.6e-3 of the largest value, elementwise, for gwcnet-g on an H100).
+    # the first layers (1.6e-3 of the largest value, elementwise, for gwcnet-g on an H100;
+    # relative L2 2.1e-3 for gwcnet-gc's first BatchNorm bias on an H200).  A wrong gradient
+    # is off by order 1.
     for n, ref in ref_grads.items():
         diff = fu_grads[n] - ref
         rel = (diff.norm() / ref.norm().clamp_min(1e-30)).item()
         scale, err = ref.abs().max().item(), diff.abs().max().item()
-        assert rel <= 2e-3 and err <= 1e-2 * scale + 1e-7, (
+        assert rel <= 5e-3 and err <= 1e-2 * scale + 1e-7, (
             f"gradient of {n}: relative L2 {rel:.3g}, max |diff| {err:.3g}, max |ref| {scale:.3g}"
         )
 
