@@ -15,6 +15,7 @@ zips them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import signal
@@ -40,7 +41,8 @@ from .metrics import METRIC_NAMES, MetricAverager
 from .predict import add_model_arguments, model_from_args
 from .synthetic import SyntheticConfig
 from .transforms import PROTOCOLS, parse_size, eval_transform
-from .utils import Interrupted, atomic_write, atomic_write_text, autocast, json_safe, write_json
+from .utils import (Interrupted, StopSignals, atomic_write, atomic_write_text, autocast,
+                    json_safe, write_json)
 
 __all__ = ["crop_to_original", "evaluate_dataset", "write_kitti_submission", "write_report",
            "write_json", "json_safe", "add_parser", "main"]
@@ -87,9 +89,9 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
         max_images: evaluate only the first N samples.
         on_prediction: called with ``(name, disparity [H, W] at the original size)`` for
             every image (e.g. to write a submission).
-        stop_on_interrupt: a KeyboardInterrupt (Ctrl-C; the ``gwcnet`` command raises one
-            for SIGTERM too) ends the run early and the report covers the images done, with
-            ``"interrupted"`` the signal number; otherwise it propagates.
+        stop_on_interrupt: SIGINT or SIGTERM (in the main thread) ends the run after the
+            batch in progress, a KeyboardInterrupt at once, and the report covers the images
+            done, with ``"interrupted"`` the signal number; otherwise they propagate.
 
     Returns:
         ``{"images", "images_total", "interrupted", "skipped_low_valid", "unreadable",
@@ -109,42 +111,58 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
     interrupted = None
     was_training = model.training
     model.eval()
+    # A stop is a recorded signal, checked after each batch, so that none is lost (one raised
+    # as KeyboardInterrupt can land in a finaliser, which drops it); a second Ctrl-C, or one
+    # where nothing records it, still ends the loop at once through the except below.
+    stop = StopSignals() if stop_on_interrupt else contextlib.nullcontext()
+
+    def stopped() -> bool:
+        return stop_on_interrupt and stop.signum is not None
+
     try:
-        for batch in tqdm(loader, desc="evaluate", disable=not progress, dynamic_ncols=True):
-            unreadable += batch["bad"]
-            if "left" not in batch:
-                continue
-            left = batch["left"].to(device, non_blocking=True)
-            right = batch["right"].to(device, non_blocking=True)
-            _sync(device)
-            start = time.perf_counter()
-            with torch.no_grad(), autocast(amp, device):
-                pred = model(left, right)[-1].float()
-            _sync(device)
-            per = (time.perf_counter() - start) / left.shape[0]
-            times += [per] * left.shape[0]
-            results: list = [None] * left.shape[0]
-            if "disp" in batch:
-                gt = batch["disp"].to(device)
-                valid = batch["valid"].to(device)
-                if maxdisp is not None:
-                    valid = valid & (gt < maxdisp)
-                results = averager.update(pred, gt, valid)
-            for i, name in enumerate(batch["name"]):
-                entry = {"name": name, "time_s": per}
+        with stop:
+            for batch in tqdm(loader, desc="evaluate", disable=not progress, dynamic_ncols=True):
+                unreadable += batch["bad"]
+                if "left" not in batch:
+                    if stopped():
+                        break
+                    continue
+                left = batch["left"].to(device, non_blocking=True)
+                right = batch["right"].to(device, non_blocking=True)
+                _sync(device)
+                start = time.perf_counter()
+                with torch.no_grad(), autocast(amp, device):
+                    pred = model(left, right)[-1].float()
+                _sync(device)
+                per = (time.perf_counter() - start) / left.shape[0]
+                times += [per] * left.shape[0]
+                results: list = [None] * left.shape[0]
                 if "disp" in batch:
-                    entry.update(results[i] or {"skipped": "fewer than "
-                                                f"{min_valid_ratio:.0%} valid pixels"})
-                per_image.append(entry)
-                if on_prediction is not None:
-                    pad = batch["pad"][i] if "pad" in batch else None
-                    full = crop_to_original(pred[i], pad).cpu().numpy()
-                    if "orig_size" in batch and list(full.shape) != batch["orig_size"][i].tolist():
-                        raise ValueError(f"{name}: the test protocol changed the image size "
-                                         f"({batch['orig_size'][i].tolist()} -> "
-                                         f"{list(full.shape)}); use a padding protocol (kitti, "
-                                         f"pad16) to get predictions at the original size")
-                    on_prediction(name, full)
+                    gt = batch["disp"].to(device)
+                    valid = batch["valid"].to(device)
+                    if maxdisp is not None:
+                        valid = valid & (gt < maxdisp)
+                    results = averager.update(pred, gt, valid)
+                for i, name in enumerate(batch["name"]):
+                    entry = {"name": name, "time_s": per}
+                    if "disp" in batch:
+                        entry.update(results[i] or {"skipped": "fewer than "
+                                                    f"{min_valid_ratio:.0%} valid pixels"})
+                    per_image.append(entry)
+                    if on_prediction is not None:
+                        pad = batch["pad"][i] if "pad" in batch else None
+                        full = crop_to_original(pred[i], pad).cpu().numpy()
+                        size = batch["orig_size"][i].tolist() if "orig_size" in batch else None
+                        if size is not None and list(full.shape) != size:
+                            raise ValueError(f"{name}: the test protocol changed the image "
+                                             f"size ({size} -> {list(full.shape)}); use a "
+                                             f"padding protocol (kitti, pad16) to get "
+                                             f"predictions at the original size")
+                        on_prediction(name, full)
+                if stopped():
+                    break
+            if stopped():
+                interrupted = stop.signum
     except KeyboardInterrupt as exc:
         if not stop_on_interrupt:
             raise

@@ -9,7 +9,6 @@ import logging
 import random
 import signal
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ import torch
 from tqdm import tqdm
 
 from .distributed import Runtime
+from .utils import StopSignals
 
 __all__ = ["parse_lrepochs", "learning_rate", "StopRequest", "train_logging", "open_tensorboard",
            "rng_state", "set_rng_state"]
@@ -49,7 +49,7 @@ def learning_rate(base: float, epoch: int, milestones: list[int], factor: float)
 
 # ------------------------------------------------------------------------- stop request
 
-class StopRequest:
+class StopRequest(StopSignals):
     """SIGINT/SIGTERM handlers that ask the training loop to stop.
 
     The loop sets ``step_in_progress`` (the number of the step running, None between steps)
@@ -60,20 +60,17 @@ class StopRequest:
     """
 
     def __init__(self, distributed: bool = False) -> None:
-        self.signum: int | None = None
+        super().__init__()
         self.step_in_progress: int | None = None
         self.steps_done = 0
         self.distributed = distributed
-        self._previous: dict[int, object] = {}
 
     def requested(self) -> bool:
         """Whether a stop signal came."""
         return self.signum is not None
 
     def _handle(self, signum, frame) -> None:
-        if self.signum is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signum = signum
+        super()._handle(signum, frame)
         name = signal.Signals(signum).name
         if self.step_in_progress is not None:
             log.warning("received %s during step %d: stopping when it ends (a second Ctrl-C "
@@ -84,16 +81,6 @@ class StopRequest:
         else:
             log.warning("received %s after step %d, between steps: stopping now", name,
                         self.steps_done)
-
-    def __enter__(self) -> "StopRequest":
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
 
 
 # ------------------------------------------------------------------------------ logging

@@ -19,7 +19,7 @@ import torch
 
 __all__ = ["AMP_DTYPES", "autocast", "resolve_device", "atomic_write", "atomic_write_text",
            "temporary_path", "remove_stale_temporaries", "json_safe", "write_json",
-           "Interrupted", "interrupts_deferred"]
+           "Interrupted", "StopSignals", "interrupts_deferred"]
 
 # --amp names -> autocast dtype (None: no autocast).
 AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -163,6 +163,42 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(message)
         self.signum = int(signum)
         self.message = message
+
+
+class StopSignals:
+    """SIGINT and SIGTERM recorded in ``signum`` instead of raised, for a loop that stops
+    between items::
+
+        with StopSignals() as stop:
+            for item in items:
+                work(item)
+                if stop.signum is not None:
+                    break
+
+    A signal raised as an exception can land in a finaliser (a ``__del__``, a weakref
+    callback), where Python reports and drops it: the loop would run to its end.  A second
+    SIGINT raises KeyboardInterrupt at once.  Installed only in the main thread (where Python
+    delivers signals); the previous handlers come back on exit."""
+
+    def __init__(self) -> None:
+        self.signum: Optional[int] = None
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
 
 
 @contextlib.contextmanager

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import zipfile
 from pathlib import Path
 
@@ -19,6 +21,7 @@ from gwcnet import io as gio
 from gwcnet.datasets import ListDataset, StereoDataset, open_dataset
 from gwcnet.lists import discover_kitti
 from gwcnet.transforms import eval_transform
+from gwcnet.utils import StopSignals
 from data_trees import make_kitti_tree, make_middlebury_tree
 
 
@@ -98,6 +101,42 @@ def test_d1_needs_both_thresholds():
     assert m["d1"] == pytest.approx(0.5) and m["thres3"] == pytest.approx(0.75)
     assert m["epe"] == pytest.approx((4 + 4 + 6 + 2.9) / 4)
     assert m["thres1"] == pytest.approx(1.0) and m["thres2"] == pytest.approx(1.0)
+
+
+def test_a_stop_signal_ends_the_run_after_the_batch_in_progress():
+    """SIGTERM while sample 3 loads (batches of 2): the batch holding it is finished and the
+    report covers 4 images, with the signal; the previous handler comes back."""
+
+    class Ten(StereoDataset):
+        def __len__(self):
+            return 10
+
+        def sample_name(self, index):
+            return f"s{index}"
+
+        def load(self, index):
+            if index == 3:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return {"left": torch.zeros(3, 1, 4), "right": torch.zeros(3, 1, 4),
+                    "disp": torch.ones(1, 4), "valid": torch.ones(1, 4, dtype=torch.bool),
+                    "name": f"s{index}"}
+
+    previous = signal.getsignal(signal.SIGTERM)
+    report = ev.evaluate_dataset(FixedModel(constant(1.0)), Ten(), device=torch.device("cpu"),
+                                 batch_size=2, stop_on_interrupt=True)
+    assert report["interrupted"] == signal.SIGTERM
+    assert report["images"] == 4 and report["images_total"] == 10
+    assert signal.getsignal(signal.SIGTERM) is previous
+
+
+def test_stop_signals_records_one_and_a_second_ctrl_c_raises():
+    previous = signal.getsignal(signal.SIGINT)
+    with StopSignals() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is previous
 
 
 def test_submission_writer_format(tmp_path):
