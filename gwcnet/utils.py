@@ -201,22 +201,21 @@ class StopSignals:
         self._previous.clear()
 
 
+class _HeldSignals(StopSignals):
+    """StopSignals that keeps the first signal and raises on none, not even a second SIGINT."""
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+
 @contextlib.contextmanager
 def interrupts_deferred() -> Iterator[None]:
     """Hold SIGINT and SIGTERM until the block ends, then raise :class:`Interrupted` for the
     first one: for work whose files and record must be written together (a predicted pair's
     outputs and its entry in the report), so that a stop never leaves one without the other.
     Outside the main thread (where Python delivers no signals) a plain block."""
-    if threading.current_thread() is not threading.main_thread():
+    with _HeldSignals() as held:
         yield
-        return
-    caught: List[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum))
-                for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    if caught:
-        raise Interrupted(caught[0])
+    if held.signum is not None:
+        raise Interrupted(held.signum)
