@@ -18,14 +18,14 @@ namespace {
 
 using math::acc_t;
 
-constexpr int64_t kGrainRows = 64;
+constexpr int64_t kConcatGrainRows = 64;
 
 // Channel ch of the volume goes to channel offset + ch of out, which has out_channels.
 template <typename scalar_t>
 void concat_forward(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
                     scalar_t* __restrict__ out, int64_t B, int64_t C, int64_t H, int64_t W,
                     int64_t D, int64_t out_channels, int64_t offset) {
-  at::parallel_for(0, B * 2 * C * D * H, kGrainRows, [&](int64_t begin, int64_t end) {
+  at::parallel_for(0, B * 2 * C * D * H, kConcatGrainRows, [&](int64_t begin, int64_t end) {
     for (int64_t row = begin; row < end; ++row) {
       const int64_t y = row % H;
       const int64_t d = (row / H) % D;

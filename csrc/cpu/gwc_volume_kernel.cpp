@@ -21,7 +21,7 @@ namespace {
 using math::acc_t;
 
 // Rows handled per parallel task chunk: each row costs about C/G * D * W multiply-adds.
-constexpr int64_t kGrainRows = 4;
+constexpr int64_t kGwcGrainRows = 4;
 
 // Output pixels computed together: their sums stay in registers across the channel loop,
 // so each multiply-add costs two loads and no store.
@@ -153,7 +153,7 @@ void VolumeKernels<Backend::kCPU>::gwc_volume_into(const at::Tensor& l, const at
         const auto* lp = l.const_data_ptr<scalar_t>();
         const auto* rp = r.const_data_ptr<scalar_t>();
         auto* op = out.mutable_data_ptr<scalar_t>();
-        at::parallel_for(0, B * num_groups * H, kGrainRows, [&](int64_t begin, int64_t end) {
+        at::parallel_for(0, B * num_groups * H, kGwcGrainRows, [&](int64_t begin, int64_t end) {
           gwc_forward_tasks<scalar_t>(lp, rp, op, C, H, W, max_disp, num_groups, out_channels,
                                       channel_offset, begin, end);
         });
@@ -174,7 +174,7 @@ void VolumeKernels<Backend::kCPU>::gwc_volume_backward_from(
         const auto* rp = r.const_data_ptr<scalar_t>();
         auto* glp = grad_left.mutable_data_ptr<scalar_t>();
         auto* grp = grad_right.mutable_data_ptr<scalar_t>();
-        at::parallel_for(0, B * num_groups * H, kGrainRows, [&](int64_t begin, int64_t end) {
+        at::parallel_for(0, B * num_groups * H, kGwcGrainRows, [&](int64_t begin, int64_t end) {
           gwc_backward_tasks<scalar_t>(gp, lp, rp, glp, grp, C, H, W, max_disp, num_groups,
                                        grad_channels, channel_offset, begin, end);
         });
