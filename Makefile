@@ -43,20 +43,21 @@ demo: build
 test: build $(VENV)/.test-installed cmake-test
 	$(PY) -m pytest -q tests
 
-# The same csrc as a libtorch shared library, and its C++ test through ctest; then the
-# library installed as a CMake package and the same test built by a separate project that
-# finds it (tests/cpp/consumer).  The CMake build is CPU-only: `build` compiles the CUDA
-# sources, where they are built at all.  Configuring against a CUDA build of torch runs a
-# GPU probe unless TORCH_CUDA_ARCH_LIST names the architectures, and the probe fails on a
-# machine without a GPU, so a list is always given (a CPU-only build compiles for none).
+# The same csrc as a libtorch shared library, installed as a CMake package, and the C++ test
+# (tests/cpp/test_ops.cpp; ctest runs it in the build tree) built by a separate project that
+# finds the package (tests/cpp/consumer).  The CMake build is CPU-only (`build` compiles the
+# CUDA sources, where they are built at all) and compiles one object per source, which
+# checks that each file includes what it uses (setup.py compiles a folder as one unit).
+# Configuring against a CUDA build of torch runs a GPU probe unless TORCH_CUDA_ARCH_LIST
+# names the architectures, and the probe fails on a machine without a GPU, so a list is
+# always given (a CPU-only build compiles for none).
 TORCH_PREFIX = $$($(PY) -c 'import torch; print(torch.utils.cmake_prefix_path)')
 CUDA_HINTS = $$($(PY) tools/cmake_cuda_hints.py)
 CMAKE_ARCHS = TORCH_CUDA_ARCH_LIST="$${TORCH_CUDA_ARCH_LIST:-8.0;8.6;8.9;9.0+PTX}"
-cmake-test: build
+cmake-test: $(VENV)/.installed
 	$(CMAKE_ARCHS) cmake -S . -B build/cmake -DGWC_WITH_CUDA=OFF \
 	  -DCMAKE_PREFIX_PATH="$(TORCH_PREFIX)" $(CUDA_HINTS)
-	cmake --build build/cmake -j $(MAX_JOBS)
-	ctest --test-dir build/cmake --output-on-failure
+	cmake --build build/cmake --target gwc_ops -j $(MAX_JOBS)
 	cmake --install build/cmake --prefix build/cmake/install
 	$(CMAKE_ARCHS) cmake -S tests/cpp/consumer -B build/cmake/consumer \
 	  -DCMAKE_PREFIX_PATH="$(CURDIR)/build/cmake/install;$(TORCH_PREFIX)" $(CUDA_HINTS)
