@@ -40,8 +40,12 @@ build: $(VENV)/.installed
 demo: build
 	$(PY) -m gwcnet demo
 
+# pytest-xdist runs one worker per core, each test file on one worker (a file's shared
+# fixtures are built once).  Where a GPU is visible the tests run in one process, so that
+# workers do not contend for its memory; TEST_WORKERS=N (0: one process) chooses.
+TEST_WORKERS ?= $(if $(wildcard /dev/nvidia0),0,auto)
 test: build $(VENV)/.test-installed cmake-test
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 # The same csrc as a libtorch shared library, installed as a CMake package, and the C++ test
 # (tests/cpp/test_ops.cpp; ctest runs it in the build tree) built by a separate project that

@@ -69,6 +69,15 @@ BAD_FEATURES = [
 def pytest_configure(config):
     config.addinivalue_line("markers", "cuda: needs a CUDA GPU")
     config.addinivalue_line("markers", "slow: takes more than a few seconds on 2 CPU cores")
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        # Under pytest-xdist (`make test` runs one worker per core), each worker and the
+        # processes it starts take their share of the cores: with torch's default of one
+        # thread per core in every worker, their OpenMP threads spin against each other.
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        threads = str(max(1, (cores or 1) // int(workers)))
+        os.environ.setdefault("OMP_NUM_THREADS", threads)
+        torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 @pytest.fixture(autouse=True)
