@@ -49,10 +49,10 @@ def _export(ckpt: Path, registry: Path, *extra: str) -> subprocess.CompletedProc
                            "--no-eval", *extra], capture_output=True, text=True, timeout=300)
 
 
-@pytest.fixture()
-def empty_registry(tmp_path) -> Path:
-    """A copy of the package's registry with no file for the default name."""
-    path = tmp_path / "weights" / "registry.json"
+def _write_empty_registry(folder: Path) -> Path:
+    """folder/weights/registry.json: a copy of the package's registry with no file for the
+    default name."""
+    path = folder / "weights" / "registry.json"
     path.parent.mkdir()
     data = json.loads(pretrained.REGISTRY_PATH.read_text())
     data["models"][NAME].update(file=None, sha256=None, bytes=None, card={})
@@ -61,17 +61,33 @@ def empty_registry(tmp_path) -> Path:
 
 
 @pytest.fixture()
-def exported(tmp_path, empty_registry) -> Path:
-    """A registry holding an exported reduced model under the default name."""
-    ckpt = _training_checkpoint(tmp_path / "train.ckpt")
-    summary = tmp_path / "summary.json"
+def empty_registry(tmp_path) -> Path:
+    return _write_empty_registry(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def exported_once(tmp_path_factory) -> Path:
+    """A folder with train.ckpt, a reduced model's checkpoint, and weights/registry.json
+    holding that model exported under the default name (one export for the module)."""
+    root = tmp_path_factory.mktemp("exported")
+    registry = _write_empty_registry(root)
+    ckpt = _training_checkpoint(root / "train.ckpt")
+    summary = root / "summary.json"
     summary.write_text(json.dumps({"device": "NVIDIA H100 80GB HBM3", "wall_time_s": 900.5,
                                    "validation": {"epe": 1.5}}))
-    log = tmp_path / "motorcycle.jsonl"
+    log = root / "motorcycle.jsonl"
     log.write_text(json.dumps({"step": 100, "epe": 4.0, "bad2": 0.3}) + "\n")
-    result = _export(ckpt, empty_registry, "--summary", str(summary), "--motorcycle-log", str(log))
+    result = _export(ckpt, registry, "--summary", str(summary), "--motorcycle-log", str(log))
     assert result.returncode == 0, result.stderr
-    return empty_registry
+    return root
+
+
+@pytest.fixture()
+def exported(tmp_path, exported_once) -> Path:
+    """The registry of ``exported_once``, copied with its folder into tmp_path (tests may
+    damage it); its source checkpoint is tmp_path / "train.ckpt"."""
+    shutil.copytree(exported_once, tmp_path, dirs_exist_ok=True)
+    return tmp_path / "weights" / "registry.json"
 
 
 # ----------------------------------------------------------------------------- the registry
