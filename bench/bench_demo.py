@@ -44,10 +44,11 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gwcnet  # noqa: E402
-from gwcnet.checkpoint import load_model  # noqa: E402
-from gwcnet.demo import _resize, _upsample_disparity, load_motorcycle  # noqa: E402
-from gwcnet.metrics import valid_mask  # noqa: E402
-from gwcnet.predict import WEIGHTS_ENV, predict  # noqa: E402
+from gwcnet.model.checkpoint import load_model  # noqa: E402
+from gwcnet.inference.demo import _upsample_disparity, load_motorcycle, resize  # noqa: E402
+from gwcnet.inference.metrics import valid_mask  # noqa: E402
+from gwcnet.inference.predict import predict  # noqa: E402
+from gwcnet.model.pretrained import WEIGHTS_ENV  # noqa: E402
 from result_files import result_stem  # noqa: E402  (bench/, this folder)
 
 CONFIGS = {"reference": ("reference", False), "modules": ("fused", False), "fast": ("fused", True)}
@@ -90,7 +91,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
     left, right, gt = load_motorcycle()
-    left, right = _resize(left, args.scale), _resize(right, args.scale)
+    left, right = resize(left, args.scale), resize(right, args.scale)
     model = _model(args, device)
     h, w = left.shape[:2]
     print(f"torch {torch.__version__}, {device}, {torch.get_num_threads()} threads; "

@@ -2,11 +2,11 @@
 
 For each precision (fp32; bf16 = bfloat16 autocast recorded in the program) it
 
-1. runs the eager model (``gwcnet.export.InferenceModule``) at each ``--sizes`` (batch 1),
+1. runs the eager model (``gwcnet.inference.export.InferenceModule``) at each ``--sizes`` (batch 1),
    timing it on its default fast path and layer by layer (``fast=False``, the "modules"
    column) and keeping its disparities;
 2. builds one AOTInductor package with a dynamic batch, height and width
-   (``gwcnet.export.export_aoti``), timing the compilation;
+   (``gwcnet.inference.export.export_aoti``), timing the compilation;
 3. in a separate process that imports torch and gwc_ops only (as a deployment would, no
    gwcnet), loads the package, runs it at the same sizes on the same inputs and times it.
 
@@ -17,7 +17,7 @@ calls, each between CUDA events (``time.perf_counter`` on the CPU); the median, 
 are reported, with the peak allocated GPU memory of the timed calls.  fp32 runs with TF32
 off in both processes unless ``--tf32`` (so that "fp32" means float32 arithmetic; eager and
 the package read the same flags).  Without ``--loadckpt`` the weights are
-``gwcnet.export.untrained_model``'s: random, but with matching costs of order 1, so that the
+``gwcnet.inference.export.untrained_model``'s: random, but with matching costs of order 1, so that the
 comparison is not dominated by near-ties of a saturated softmax.
 
 Results: a table on stdout and ``export.csv`` / ``.json`` (``--quick``: ``export-quick``) with
@@ -188,7 +188,7 @@ def _run_worker(spec: dict, folder: Path) -> dict:
 
 def _model(args, device: torch.device):
     import gwcnet
-    from gwcnet.export import untrained_model
+    from gwcnet.inference.export import untrained_model
 
     if args.loadckpt:
         return gwcnet.load_model(args.loadckpt, map_location=device, maxdisp=args.maxdisp)
@@ -204,7 +204,7 @@ def _stereo_pair(height: int, width: int, device: torch.device, seed: int = 0):
 
 def _eager_rows(model, precision, pairs, eager_fp32, device, args):
     """Time the eager model at every size; returns (rows, cases for the package's process)."""
-    from gwcnet.export import InferenceModule
+    from gwcnet.inference.export import InferenceModule
 
     module = InferenceModule(model, amp="bf16" if precision == "bf16" else "none").eval()
     rows, cases = [], []
@@ -232,7 +232,7 @@ def _eager_rows(model, precision, pairs, eager_fp32, device, args):
 
 def _package_rows(model, precision, cases, eager_rows, folder, device, args):
     """Compile the package, run it in a separate process; returns its rows."""
-    from gwcnet.export import export_aoti
+    from gwcnet.inference.export import export_aoti
 
     package = folder / f"gwcnet_{precision}.pt2"
     start = time.perf_counter()
@@ -266,7 +266,7 @@ def _bench(args) -> int:
     import bench_model  # the environment record shared with the model benchmark
     from result_files import write_csv
 
-    from gwcnet.export import InferenceModule
+    from gwcnet.inference.export import InferenceModule
 
     device = torch.device(args.device)
     if device.type == "cuda":
@@ -274,7 +274,7 @@ def _bench(args) -> int:
     env = bench_model._environment(device, args)
     model = _model(args, device)
     env.update({"model": model.name, "maxdisp": model.maxdisp, "tf32_in_fp32": args.tf32,
-                "weights": args.loadckpt or "random (gwcnet.export.untrained_model)"})
+                "weights": args.loadckpt or "random (gwcnet.inference.export.untrained_model)"})
     print(f"torch {env['torch']}, CUDA {env['cuda']}, device {env['device_name']} ({device}); "
           f"{model.name} maxdisp {model.maxdisp}, weights: {env['weights']}", flush=True)
     pairs = {size: _stereo_pair(*size, device) for size in args.sizes}

@@ -16,7 +16,7 @@ on; any other failure of a configuration is recorded as ``error`` (and makes the
 Rows with ``impl`` "reference" are the baseline: the plain-PyTorch operators on the modules
 path (``fast=False``), the authors' computation. Rows with ``impl`` "fused" and no ``variant``
 are the default model as users get it (``build_model(...)``: fused operators, the fast path of
-gwcnet.layers); other settings of the fused model carry a ``variant``:
+gwcnet.model.layers); other settings of the fused model carry a ``variant``:
 
 ``modules``     ``fast=False``: the modules one by one (the default before the fast path)
 ``checkpoint``  ``activation_checkpointing=True``: activation checkpointing (training rows only)
@@ -63,8 +63,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gwcnet  # noqa: E402
 from result_files import device_dir, device_name, source_commit  # noqa: E402  (bench/, this folder)
-from gwcnet.model import disparity_loss  # noqa: E402
-from gwcnet.ops import IMPLS  # noqa: E402
+from gwcnet.model.network import disparity_loss  # noqa: E402
+from gwcnet.model.ops import IMPLS  # noqa: E402
 
 PRECISIONS = ("fp32", "bf16")
 # "default" on the command line; "" in the results (the default path carries no variant).

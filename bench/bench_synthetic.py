@@ -1,4 +1,4 @@
-"""Speed of the synthetic generator (``gwcnet.synthetic``) on one CPU core.
+"""Speed of the synthetic generator (``gwcnet.data.synthetic``) on one CPU core.
 
 Renders ``--pairs`` pairs at ``--size`` (default the training crop, 256x512, with the
 disparity range ``gwcnet train`` uses for maxdisp 192) in this process, with numpy's threads
@@ -42,9 +42,9 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gwcnet.evaluate import synthetic_config  # noqa: E402
-from gwcnet.synthetic import _natural_pool, render_pair  # noqa: E402
-from gwcnet.transforms import parse_size  # noqa: E402
+from gwcnet.inference.evaluate import synthetic_config  # noqa: E402
+from gwcnet.data.synthetic import _natural_pool, render_pair  # noqa: E402
+from gwcnet.data.transforms import parse_size  # noqa: E402
 
 
 def load_revision(rev: str):

@@ -33,10 +33,10 @@ REPO = Path(__file__).resolve().parents[1]
 # Benchmark the checkout this script lives in, installed or not.
 sys.path.insert(0, str(REPO))
 
-from gwcnet.datasets import SyntheticDataset, collate  # noqa: E402
-from gwcnet.evaluate import default_workers, synthetic_config  # noqa: E402
-from gwcnet.sampler import ResumableSampler  # noqa: E402
-from gwcnet.transforms import parse_size, train_transform  # noqa: E402
+from gwcnet.data.datasets import SyntheticDataset, collate  # noqa: E402
+from gwcnet.inference.evaluate import default_workers, synthetic_config  # noqa: E402
+from gwcnet.data.sampler import ResumableSampler  # noqa: E402
+from gwcnet.data.transforms import parse_size, train_transform  # noqa: E402
 from result_files import device_dir, device_name, source_commit  # noqa: E402  (bench/, this folder)
 
 COLUMNS = ("impl", "status", "steps", "steps_per_s", "samples_per_s", "peak_gib",

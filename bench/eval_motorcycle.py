@@ -36,9 +36,9 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from gwcnet import baselines  # noqa: E402
-from gwcnet.checkpoint import CheckpointError, load_model, read_checkpoint  # noqa: E402
-from gwcnet.demo import load_motorcycle, predict_motorcycle  # noqa: E402
+from gwcnet.inference import baselines  # noqa: E402
+from gwcnet.model.checkpoint import CheckpointError, load_model, read_checkpoint  # noqa: E402
+from gwcnet.inference.demo import load_motorcycle, predict_motorcycle  # noqa: E402
 
 
 def logged_steps(log: Path) -> set:

@@ -59,7 +59,7 @@ step() {
   python -c "import torch, triton; print('torch', torch.__version__, 'cuda', torch.version.cuda,
 'cudnn', torch.backends.cudnn.version(), 'triton', triton.__version__)"
   python -c "import gwc_ops; print('gwc_ops', gwc_ops.build_info())"
-  python -c "import gwcnet.layers as l; print('fast-path kernels on CUDA:', l.kernels_available())"
+  python -c "import gwcnet.model.layers as l; print('fast-path kernels on CUDA:', l.kernels_available())"
 } >"$LOG" 2>&1
 cat "$LOG"
 

@@ -2,7 +2,7 @@
 
 For each case (the bf16 training step, fp32 and bf16 inference) and each path of the fused
 model (``modules``: ``fast=False``, the module-by-module forward; ``fast``: the default fast
-path of gwcnet.layers) it runs ``--warmup`` steps, then profiles ``--steps`` steps with
+path of gwcnet.model.layers) it runs ``--warmup`` steps, then profiles ``--steps`` steps with
 torch.profiler and sums the self device time of every kernel into families:
 
 ``bn``           BatchNorm statistics, normalisation and backward (ATen's, cuDNN's, and the
@@ -43,7 +43,7 @@ from torch.profiler import ProfilerActivity, profile
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gwcnet  # noqa: E402
-from gwcnet.model import disparity_loss  # noqa: E402
+from gwcnet.model.network import disparity_loss  # noqa: E402
 from result_files import result_stem  # noqa: E402  (bench/, this folder)
 
 FAMILIES = [

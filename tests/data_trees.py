@@ -1,5 +1,5 @@
 """Fake data set trees (Scene Flow, KITTI 2012/2015, Middlebury) for the data set, list and
-evaluation tests, written in the real formats with gwcnet.io's writers; images are small
+evaluation tests, written in the real formats with gwcnet.data.io's writers; images are small
 synthetic pairs so that the content is meaningful."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gwcnet import io as gio
-from gwcnet.lists import _KITTI_LAYOUT
-from gwcnet.synthetic import SyntheticConfig, render_pair
+from gwcnet.data import io as gio
+from gwcnet.data.lists import _KITTI_LAYOUT
+from gwcnet.data.synthetic import SyntheticConfig, render_pair
 
 
 def _pair(seed: int, h: int = 32, w: int = 48):

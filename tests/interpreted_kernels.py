@@ -1,4 +1,4 @@
-"""Checks of gwcnet.kernels (the fast path's Triton kernels) on CPU tensors, run by
+"""Checks of gwcnet.model.kernels (the fast path's Triton kernels) on CPU tensors, run by
 tests/test_fast_path.py in a subprocess with ``TRITON_INTERPRET=1`` (Triton's interpreter must
 be chosen before Triton is first imported).
 
@@ -42,7 +42,7 @@ def _block(dims, cin, cout, transposed=False):
 
 
 def _train_case(dims, shape, cout, relu, residual, transposed, momentum):
-    from gwcnet import layers
+    from gwcnet.model import layers
 
     torch.manual_seed(0)
     block = _block(dims, shape[1], cout, transposed)
@@ -89,7 +89,7 @@ for _name, _case in _TRAIN_CASES.items():
 
 @check
 def statistics_survive_a_large_mean():
-    from gwcnet import kernels
+    from gwcnet.model import kernels
 
     # Mean 1000 x the deviation: E[x^2] - E[x]^2 in float32 would lose every digit.
     z = (1000.0 + torch.randn(3000, 8, dtype=torch.float64)).float()
@@ -101,7 +101,8 @@ def statistics_survive_a_large_mean():
 
 
 def _eval_case(relu, residual):
-    from gwcnet import kernels, layers
+    from gwcnet.model import kernels
+    from gwcnet.model import layers
 
     bn = _block(3, 4, 24)[1].eval()
     z = torch.randn(3, 24, 2, 3, 5)
@@ -124,7 +125,7 @@ for _relu, _res in ((True, False), (True, True), (False, True)):
 
 @check
 def bfloat16_storage_float32_statistics():
-    from gwcnet import layers
+    from gwcnet.model import layers
 
     block = _block(3, 4, 8)
     ref_block = copy.deepcopy(block)
@@ -140,7 +141,7 @@ def bfloat16_storage_float32_statistics():
 
 @check
 def one_value_per_channel_is_rejected():
-    from gwcnet import layers
+    from gwcnet.model import layers
 
     try:
         layers.conv_bn(_block(3, 2, 8), torch.randn(1, 2, 1, 1, 1))
@@ -161,7 +162,8 @@ def whole_model_train_step_matches_modules():
 def main() -> int:
     # The checkout this file belongs to, whatever else is installed.
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from gwcnet import kernels, layers
+    from gwcnet.model import kernels
+    from gwcnet.model import layers
 
     layers._cpu_kernels = kernels
     results = {}

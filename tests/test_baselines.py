@@ -1,4 +1,4 @@
-"""gwcnet.baselines: the invalid-pixel fill, the scores over finite ground truth, OpenCV SGBM on
+"""gwcnet.inference.baselines: the invalid-pixel fill, the scores over finite ground truth, OpenCV SGBM on
 the Motorcycle pair (skipped without OpenCV) and the demo's comparison table."""
 
 from __future__ import annotations
@@ -10,8 +10,9 @@ import pytest
 import torch
 
 import gwcnet
-from gwcnet import baselines, cli
-from gwcnet.demo import load_motorcycle
+from gwcnet.inference import baselines
+from gwcnet import cli
+from gwcnet.inference.demo import load_motorcycle
 
 needs_cv2 = pytest.mark.skipif(not baselines.opencv_available(),
                                reason="OpenCV is not installed (pip install 'gwcnet[sgbm]')")

@@ -16,7 +16,7 @@ from torch import nn
 
 import gwcnet
 from authors_fixtures import NAMES, authors_checkpoint, needs_fixtures  # noqa: F401
-from gwcnet.checkpoint import (FORMAT, CheckpointError, content_digest, infer_config,
+from gwcnet.model.checkpoint import (FORMAT, CheckpointError, content_digest, infer_config,
                                read_checkpoint, strip_prefixes)
 
 

@@ -33,8 +33,9 @@ from torch import nn
 import gwcnet
 from cli_helpers import ENV, assert_error, run_batch, start
 from data_trees import make_kitti_tree, make_middlebury_tree, make_sceneflow_tree
-from gwcnet import cli, io
-from gwcnet.lists import read_list
+from gwcnet import cli
+from gwcnet.data import io
+from gwcnet.data.lists import read_list
 # train: tiny crops, no validation, no TensorBoard; TRAIN adds a tiny network.
 TRAIN_DATA = ["--crop", "32x64", "--maxdisp", "16", "--impl", "reference", "--no-progress",
               "--device", "cpu", "--batch-size", "1", "--synthetic-size", "3", "--no-val",

@@ -8,12 +8,12 @@ import torch
 from torch.utils.data import DataLoader
 
 from data_trees import make_kitti_tree
-from gwcnet import io as gio
-from gwcnet import transforms as T
-from gwcnet.datasets import ListDataset, SampleError, SyntheticDataset, collate, open_dataset
-from gwcnet.lists import discover_kitti, write_list
-from gwcnet.sampler import ResumableSampler
-from gwcnet.synthetic import SyntheticConfig
+from gwcnet.data import io as gio
+from gwcnet.data import transforms as T
+from gwcnet.data.datasets import ListDataset, SampleError, SyntheticDataset, collate, open_dataset
+from gwcnet.data.lists import discover_kitti, write_list
+from gwcnet.data.sampler import ResumableSampler
+from gwcnet.data.synthetic import SyntheticConfig
 
 SMALL = SyntheticConfig(height=48, width=80, min_disp=1.0, max_disp=20.0)
 

@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from gwcnet import read_checkpoint, train, trainer
+from gwcnet import read_checkpoint
+from gwcnet.cli import train
+from gwcnet.training import LATEST, run_training
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["--crop", "32x64", "--maxdisp", "16", "--model", "gwcnet-g", "--base-channels", "2",
@@ -57,7 +59,7 @@ def test_two_process_gloo_run_matches_one_process(tmp_path):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        single = train.run_training(train.parse_args(
+        single = run_training(train.parse_args(
             ["--logdir", str(tmp_path / "one"), *TINY, "--accum-steps", "2"]))
     finally:
         torch.set_num_threads(threads)
@@ -67,7 +69,7 @@ def test_two_process_gloo_run_matches_one_process(tmp_path):
     for a, b in zip(ddp_rows, one_rows):
         assert a == pytest.approx(b, rel=1e-5)
     # Both wrote a checkpoint of the same model after the same steps.
-    a = read_checkpoint(ddp_dir / trainer.LATEST)
-    b = read_checkpoint(tmp_path / "one" / trainer.LATEST)
+    a = read_checkpoint(ddp_dir / LATEST)
+    b = read_checkpoint(tmp_path / "one" / LATEST)
     assert a.step == b.step == 2 and a.extra["world_size"] == 2
     assert a.state_dict.keys() == b.state_dict.keys()

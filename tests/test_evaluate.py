@@ -16,12 +16,12 @@ from torch import nn
 
 from gwcnet import build_model, save_model
 from gwcnet import cli
-from gwcnet import evaluate as ev
-from gwcnet import io as gio
-from gwcnet.datasets import ListDataset, StereoDataset, open_dataset
-from gwcnet.lists import discover_kitti
-from gwcnet.transforms import eval_transform
-from gwcnet.utils import StopSignals
+from gwcnet.inference import evaluate as ev
+from gwcnet.data import io as gio
+from gwcnet.data.datasets import ListDataset, StereoDataset, open_dataset
+from gwcnet.data.lists import discover_kitti
+from gwcnet.data.transforms import eval_transform
+from gwcnet.signals import StopSignals
 from data_trees import make_kitti_tree, make_middlebury_tree
 
 

@@ -24,7 +24,7 @@ from torch import nn
 import gwc_ops
 import gwcnet
 from gwcnet import cli
-from gwcnet.export import (InferenceModule, export_aoti, export_program, export_pt2,
+from gwcnet.inference.export import (InferenceModule, export_aoti, export_program, export_pt2,
                            untrained_model)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,7 +42,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*axis name:UserWarning")
 # convolution libraries, amplified by the network: about 5e-4 px measured).
 MODEL_TOL_PX = 1e-3
 # A captured graph (torch.export, torch.jit.trace) runs BatchNorm after each convolution where
-# eager inference folds it into the convolution's weights (gwcnet.layers): the same function,
+# eager inference folds it into the convolution's weights (gwcnet.model.layers): the same function,
 # rounded differently (up to 5e-5 px seen on the tiny model, outputs up to 32 px).
 GRAPH_TOL = dict(atol=1e-5, rtol=1e-5)
 
@@ -100,7 +100,7 @@ def _eager(model, pairs):
 
 
 def test_importing_gwc_ops_and_the_export_modules_imports_no_onnx():
-    code = ("import sys, gwc_ops, gwc_ops.onnx, gwcnet.export; "
+    code = ("import sys, gwc_ops, gwc_ops.onnx, gwcnet.inference.export; "
             "print([m for m in ('onnx', 'onnxscript', 'onnx_ir', 'onnxruntime') "
             "if m in sys.modules])")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,

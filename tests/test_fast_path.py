@@ -1,4 +1,4 @@
-"""The fast path (gwcnet.layers, gwcnet.kernels) against the modules path (``fast=False``).
+"""The fast path (gwcnet.model.layers, gwcnet.model.kernels) against the modules path (``fast=False``).
 
 The same model computes the same function on both paths: outputs, parameter gradients and
 BatchNorm running statistics in train mode, outputs in eval mode (float64 and float32, odd
@@ -25,8 +25,8 @@ import torch
 from torch import nn
 
 import gwcnet
-from gwcnet import layers
-from gwcnet.model import disparity_loss
+from gwcnet.model import layers
+from gwcnet.model.network import disparity_loss
 
 # float64: |fast - modules| <= FP64_RTOL * max |modules| (rounding only): the exactness test.
 # float32: each path's error against the float64 modules path, the fast path's at most twice
@@ -346,7 +346,7 @@ def test_triton_kernels_compile_for_sm90(kernel, signature, constexprs):
         from triton.compiler import ASTSource
     except ImportError:
         pytest.skip("this Triton has no ASTSource / GPUTarget")
-    from gwcnet import kernels
+    from gwcnet.model import kernels
 
     signature = {**signature, **{name: "constexpr" for name in constexprs}}
     try:
@@ -422,7 +422,7 @@ def test_cuda_graphs_replay_the_eager_forward_and_follow_new_weights(amp):
 
 def test_command_line_switches_reach_the_model():
     from gwcnet.cli import build_parser
-    from gwcnet.predict import configure_model
+    from gwcnet.cli.options import configure_model
 
     model = gwcnet.build_model("gwcnet-g", maxdisp=16, impl="reference", base_channels=2)
     args = build_parser("predict").parse_args(

@@ -1,4 +1,4 @@
-"""Tests of gwcnet.io: PFM, KITTI PNG, Middlebury calib and image readers/writers."""
+"""Tests of gwcnet.data.io: PFM, KITTI PNG, Middlebury calib and image readers/writers."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from gwcnet import io
+from gwcnet.data import io
 
 
 def _pfm_bytes(kind: bytes, width: int, height: int, rows_bottom_up: list[list[float]],

@@ -10,9 +10,9 @@ import torch
 
 from data_trees import make_kitti_tree, make_middlebury_tree, make_sceneflow_tree
 from gwcnet import cli
-from gwcnet import io as gio
-from gwcnet.datasets import ListDataset
-from gwcnet.lists import (KITTI2012_VAL, KITTI2015_VAL, ListEntry, discover_kitti,
+from gwcnet.data import io as gio
+from gwcnet.data.datasets import ListDataset
+from gwcnet.data.lists import (KITTI2012_VAL, KITTI2015_VAL, ListEntry, discover_kitti,
                           discover_middlebury, discover_sceneflow, read_list, write_list)
 
 

@@ -1,4 +1,4 @@
-"""Tests of gwcnet.metrics against hand-computed values and the authors' formulas."""
+"""Tests of gwcnet.inference.metrics against hand-computed values and the authors' formulas."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from gwcnet import metrics
+from gwcnet.inference import metrics
 
 
 def _authors_metrics(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> dict[str, float]:

@@ -4,14 +4,12 @@ variants and argument checking."""
 from __future__ import annotations
 
 import copy
-import json
 import math
 import os
 import pickle
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
@@ -19,8 +17,8 @@ from authors_fixtures import NAMES, authors_checkpoint, load_io, needs_fixtures,
 from conftest import DEVICES
 
 import gwcnet
-from gwcnet.model import disparity_loss
-from gwcnet.ops import IMPLS, get_ops
+from gwcnet.model.network import disparity_loss
+from gwcnet.model.ops import IMPLS, get_ops
 
 # Largest |error| against the authors' float64 outputs: float64 rounding (about 1e-10 px), and
 # float32 rounding amplified by the network (about 1e-2 px in train mode, where BatchNorm
@@ -340,24 +338,24 @@ def _run_python(code: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_import_gwcnet_does_not_import_predict():
-    proc = _run_python("import sys, gwcnet; print('gwcnet.predict' in sys.modules)")
+def test_import_gwcnet_does_not_import_predict_or_the_cli():
+    code = ("import sys, gwcnet; "
+            "print(sorted(m for m in sys.modules if m.startswith(('gwcnet.inference', "
+            "'gwcnet.cli', 'gwcnet.training', 'gwcnet.data'))))")
+    proc = _run_python(code)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "False"
+    assert proc.stdout.strip() == "[]"
 
 
-@pytest.mark.skipif(
-    not (Path(gwcnet.__file__).parent / "predict.py").is_file(), reason="gwcnet/predict.py absent"
-)
 @pytest.mark.parametrize(
-    "first", ["gwcnet.predict", "importlib.import_module('gwcnet.predict')"]
+    "first", ["gwcnet.predict", "importlib.import_module('gwcnet.inference.predict')"]
 )
 def test_gwcnet_predict_is_the_function_in_either_import_order(first):
     code = (
         "import importlib, types, gwcnet\n"
         f"x = {first}\n"
-        "import gwcnet.predict\n"
-        "mod = importlib.import_module('gwcnet.predict')\n"
+        "import gwcnet.inference.predict\n"
+        "mod = importlib.import_module('gwcnet.inference.predict')\n"
         "assert gwcnet.predict is mod.predict, gwcnet.predict\n"
         "assert callable(gwcnet.predict) and not isinstance(gwcnet.predict, types.ModuleType)\n"
     )

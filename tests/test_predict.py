@@ -18,9 +18,12 @@ import torch
 from torch import nn
 
 import gwcnet
-from gwcnet import cli, io, visualize
-from gwcnet.predict import predict
-from gwcnet.utils import Interrupted, interrupts_deferred
+from gwcnet import cli
+from gwcnet.data import io
+from gwcnet.inference import visualize
+from gwcnet.inference.predict import predict
+from gwcnet.errors import Interrupted
+from gwcnet.signals import interrupts_deferred
 
 # The authors' normalisation constants, written out independently of the package.
 MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -139,7 +142,7 @@ def test_bad_inputs(left, right, error, message):
 def test_package_reexport_is_the_function():
     import importlib
 
-    module = importlib.import_module("gwcnet.predict")
+    module = importlib.import_module("gwcnet.inference.predict")
     assert gwcnet.predict is module.predict
 
 

@@ -1,4 +1,4 @@
-"""gwcnet.pretrained (registry, load_pretrained, its errors), tools/export_weights.py, the
+"""gwcnet.model.pretrained (registry, load_pretrained, its errors), tools/export_weights.py, the
 pretrained default of ``gwcnet demo``/``predict`` with its fallback and ``--untrained``, and
 the shipped weights themselves (skipped while none ship).
 
@@ -20,10 +20,11 @@ import pytest
 import torch
 
 import gwcnet
-from gwcnet import cli, pretrained
-from gwcnet.checkpoint import read_checkpoint
-from gwcnet.demo import load_motorcycle
-from gwcnet.synthetic import SyntheticConfig, render_pair
+from gwcnet import cli
+from gwcnet.model import pretrained
+from gwcnet.model.checkpoint import read_checkpoint
+from gwcnet.inference.demo import load_motorcycle
+from gwcnet.data.synthetic import SyntheticConfig, render_pair
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPORT = ROOT / "tools" / "export_weights.py"
@@ -245,7 +246,7 @@ def test_export_refuses_bad_checkpoints(tmp_path, empty_registry):
 # ------------------------------------------------------------------ demo and predict defaults
 
 def _pair_files(folder: Path):
-    from gwcnet import io
+    from gwcnet.data import io
 
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(0)

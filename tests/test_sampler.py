@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gwcnet.sampler import ResumableSampler
+from gwcnet.data.sampler import ResumableSampler
 
 
 def test_sampler_global_batches_match_across_world_sizes():

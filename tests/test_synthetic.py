@@ -1,4 +1,4 @@
-"""The procedural stereo generator (gwcnet.synthetic): seeding and determinism of the whole
+"""The procedural stereo generator (gwcnet.data.synthetic): seeding and determinism of the whole
 pair, disparity range, occlusions, exact sub-pixel and integer warps, the fast grid renderer
 against the exact point renderer, geometry with floors and thin structures, textures
 (photographs, textureless, lattices) and the per-view camera.
@@ -11,8 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from gwcnet import skimage_data, synthetic
-from gwcnet.synthetic import (NATURAL_IMAGES, SyntheticConfig, SyntheticScene, _camera, _Texture,
+from gwcnet.data import skimage_data
+from gwcnet.data import synthetic
+from gwcnet.data.synthetic import (NATURAL_IMAGES, SyntheticConfig, SyntheticScene, _camera, _Texture,
                               render_pair)
 
 SMALL = SyntheticConfig(height=48, width=80, min_disp=1.0, max_disp=20.0)
@@ -234,7 +235,7 @@ def test_natural_images_are_read_from_the_files_or_a_copied_folder(tmp_path, mon
             np.testing.assert_array_equal(
                 np.round(levels[0] * 255).astype(np.uint8),
                 original[..., None] if original.ndim == 2 else original[..., :3])
-    # `python -m gwcnet.skimage_data DIR` copies them (and the Motorcycle pair); the same pool.
+    # `python -m gwcnet.data.skimage_data DIR` copies them (and the Motorcycle pair); the same pool.
     assert skimage_data.main([str(tmp_path)]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [*skimage_data.NATURAL_FILES.values(), *skimage_data.MOTORCYCLE_FILES])
@@ -259,7 +260,7 @@ def test_data_folder_errors(tmp_path, monkeypatch, capsys):
                                                 "\\$GWCNET_SKIMAGE_DATA is not set"):
         skimage_data.data_dir()
     assert skimage_data.main([str(tmp_path / "copy")]) == 2
-    assert "gwcnet.skimage_data: error: scikit-image is not installed" in capsys.readouterr().err
+    assert "gwcnet.data.skimage_data: error: scikit-image is not installed" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("kind,natural,flat", [("natural", 1.0, 0.0), ("flat", 0.0, 1.0),

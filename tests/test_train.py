@@ -14,9 +14,12 @@ import pytest
 import torch
 
 from cli_helpers import start
-from gwcnet import cli, read_checkpoint, train, trainer
-from gwcnet.model import LOSS_WEIGHTS
-from gwcnet.train_utils import learning_rate, parse_lrepochs
+from gwcnet import cli, read_checkpoint
+from gwcnet.cli import train
+from gwcnet.training import LATEST, Trainer, TrainingError, run_training
+from gwcnet.training import step as training_step
+from gwcnet.model.network import LOSS_WEIGHTS
+from gwcnet.training.schedule import learning_rate, parse_lrepochs
 
 # A tiny network on tiny crops: a step takes a fraction of a second on the CPU.
 TINY = ["--crop", "32x64", "--maxdisp", "16", "--model", "gwcnet-g", "--base-channels", "2",
@@ -25,7 +28,7 @@ TINY = ["--crop", "32x64", "--maxdisp", "16", "--model", "gwcnet-g", "--base-cha
 
 def run(tmp_path: Path, name: str, *extra: str) -> dict:
     args = train.parse_args(["--logdir", str(tmp_path / name), *TINY, *extra])
-    return train.run_training(args)
+    return run_training(args)
 
 
 def steps_csv(logdir: Path) -> list[dict]:
@@ -72,7 +75,7 @@ def test_overfits_a_fixed_batch_and_logs(tmp_path):
     assert on_disk["step"] == 10 and on_disk["peak_memory_allocated_bytes"] == [0]
     # Every epoch (one step each here) leaves the authors' per-epoch checkpoint.
     assert (logdir / "checkpoint_000009.ckpt").is_file()
-    assert os.path.samefile(logdir / "checkpoint_000009.ckpt", logdir / trainer.LATEST)
+    assert os.path.samefile(logdir / "checkpoint_000009.ckpt", logdir / LATEST)
     # TensorBoard scalars (losses, metrics, lr) and images.
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     acc = EventAccumulator(str(logdir), size_guidance={"images": 0}).Reload()
@@ -107,7 +110,7 @@ def test_crash_and_resume_match_an_uninterrupted_run(tmp_path, monkeypatch):
     its data in 2 worker processes, the others in this one)."""
     run(tmp_path, "whole", *RESUME, "--max-steps", "6", "--workers", "2")
 
-    real_step = trainer.Trainer.train_step
+    real_step = Trainer.train_step
     calls = []
 
     def crashing(self, batch, stop):
@@ -116,18 +119,18 @@ def test_crash_and_resume_match_an_uninterrupted_run(tmp_path, monkeypatch):
             raise RuntimeError("simulated crash")
         return real_step(self, batch, stop)
 
-    monkeypatch.setattr(trainer.Trainer, "train_step", crashing)
+    monkeypatch.setattr(Trainer, "train_step", crashing)
     with pytest.raises(RuntimeError, match="simulated crash"):
         run(tmp_path, "broken", *RESUME, "--max-steps", "6")
-    monkeypatch.setattr(trainer.Trainer, "train_step", real_step)
+    monkeypatch.setattr(Trainer, "train_step", real_step)
     broken = tmp_path / "broken"
-    assert read_checkpoint(broken / trainer.LATEST).extra["batch_in_epoch"] == 1
+    assert read_checkpoint(broken / LATEST).extra["batch_in_epoch"] == 1
     assert len(steps_csv(broken)) == 4
     first = run(tmp_path, "broken", *RESUME, "--max-steps", "5", "--resume")
     assert first["start_step"] == 4 and first["step"] == 5 and first["status"] == "max_steps"
     second = run(tmp_path, "broken", *RESUME, "--max-steps", "6", "--resume")
     assert second["start_step"] == 5 and second["steps_this_run"] == 1
-    _same_state(tmp_path / "whole" / trainer.LATEST, broken / trainer.LATEST)
+    _same_state(tmp_path / "whole" / LATEST, broken / LATEST)
     whole_rows, broken_rows = steps_csv(tmp_path / "whole"), steps_csv(broken)
     assert [r["step"] for r in broken_rows] == [str(i) for i in range(1, 7)]
     assert [r["loss"] for r in broken_rows] == [r["loss"] for r in whole_rows]
@@ -136,7 +139,7 @@ def test_crash_and_resume_match_an_uninterrupted_run(tmp_path, monkeypatch):
 
 def test_resume_refuses_changed_data_settings(tmp_path):
     run(tmp_path, "r", *RESUME, "--max-steps", "1")
-    with pytest.raises(trainer.TrainingError, match="--seed"):
+    with pytest.raises(TrainingError, match="--seed"):
         run(tmp_path, "r", *RESUME, "--max-steps", "2", "--resume", "--seed", "5")
 
 
@@ -146,7 +149,7 @@ def test_nonfinite_loss_skips_the_step(tmp_path, monkeypatch):
     base = ["--batch-size", "1", "--synthetic-size", "4", "--no-val", "--no-tensorboard",
             "--save-every", "1000"]
     run(tmp_path, "one", *base, "--max-steps", "1")
-    real_loss = trainer.disparity_loss
+    real_loss = training_step.disparity_loss
     calls = []
 
     def nan_in_step_2(preds, gt, maxdisp, weights):
@@ -155,21 +158,21 @@ def test_nonfinite_loss_skips_the_step(tmp_path, monkeypatch):
         # 4 outputs per step: calls 5..8 belong to step 2.
         return loss * float("nan") if 5 <= len(calls) <= 8 else loss
 
-    monkeypatch.setattr(trainer, "disparity_loss", nan_in_step_2)
+    monkeypatch.setattr(training_step, "disparity_loss", nan_in_step_2)
     summary = run(tmp_path, "two", *base, "--max-steps", "2")
     assert summary["skipped_nonfinite"] == 1
     rows = steps_csv(tmp_path / "two")
     assert rows[1]["skipped"] == "1" and rows[0]["skipped"] == "0"
-    one, two = read_checkpoint(tmp_path / "one" / trainer.LATEST), read_checkpoint(
-        tmp_path / "two" / trainer.LATEST)
+    one, two = read_checkpoint(tmp_path / "one" / LATEST), read_checkpoint(
+        tmp_path / "two" / LATEST)
     for key, value in one.state_dict.items():
         assert torch.equal(value, two.state_dict[key]), key  # includes BN running stats
     assert two.extra["optimizer"]["state"][0]["step"] == 1
 
 
 def test_nonfinite_limit_message(tmp_path, monkeypatch, capsys):
-    real_loss = trainer.disparity_loss
-    monkeypatch.setattr(trainer, "disparity_loss", lambda *a: real_loss(*a) * float("inf"))
+    real_loss = training_step.disparity_loss
+    monkeypatch.setattr(training_step, "disparity_loss", lambda *a: real_loss(*a) * float("inf"))
     assert cli.main(["train", "--logdir", str(tmp_path / "nan"), *TINY, "--batch-size", "1",
                      "--synthetic-size", "4", "--no-val", "--no-tensorboard", "--max-steps",
                      "5", "--max-nonfinite", "1"]) == 1
@@ -188,13 +191,13 @@ def test_amp_modes_and_missing_tensorboard(tmp_path, monkeypatch):
         log = (tmp_path / amp / "train.log").read_text()
         assert "TensorBoard logging is off" in log and "tensorboard" in log
         assert not list((tmp_path / amp).glob("events.out.tfevents*"))
-    ckpt = read_checkpoint(tmp_path / "fp16" / trainer.LATEST)
+    ckpt = read_checkpoint(tmp_path / "fp16" / LATEST)
     assert ckpt.extra["scaler"]["scale"] > 0
 
 
 def test_finetune_from_checkpoint_and_argument_errors(tmp_path):
     run(tmp_path, "pre", *RESUME, "--max-steps", "1")
-    pre = tmp_path / "pre" / trainer.LATEST
+    pre = tmp_path / "pre" / LATEST
     summary = run(tmp_path, "ft", *RESUME, "--max-steps", "1", "--loadckpt", str(pre),
                   "--lr", "1e-4")
     assert summary["start_step"] == 0  # weights only: a new schedule
@@ -230,7 +233,7 @@ def test_sigterm_stops_after_the_step_in_progress(tmp_path):
     assert said, out[-3000:]
     step = int(said[1] or said[2])
     assert f"stopped by SIGTERM after step {step}; checkpoint" in out
-    assert read_checkpoint(logdir / trainer.LATEST).step == step == len(steps_csv(logdir))
+    assert read_checkpoint(logdir / LATEST).step == step == len(steps_csv(logdir))
     assert json.loads((logdir / "summary.json").read_text())["status"] == "interrupted"
 
 
@@ -257,15 +260,15 @@ def test_a_second_ctrl_c_stops_at_once_without_a_traceback(tmp_path):
         assert re.fullmatch(r"gwcnet train: interrupted by SIGINT: second SIGINT: stopped at "
                             r"once with \d+ step\(s\) done; (the last checkpoint is .* \(step "
                             r"\d+\)|no checkpoint was written)", last), last
-    if (logdir / trainer.LATEST).is_file():
-        assert read_checkpoint(logdir / trainer.LATEST).step >= 1
+    if (logdir / LATEST).is_file():
+        assert read_checkpoint(logdir / LATEST).step >= 1
     assert not list(logdir.glob(".*.tmp"))
 
 
 def test_weights_that_became_non_finite_are_never_saved(tmp_path, monkeypatch, capsys):
     """A step that leaves NaN weights (not caught by the non-finite loss and gradient checks)
     ends the run with status 1 and keeps the last good checkpoint."""
-    real_step = trainer.Trainer.train_step
+    real_step = Trainer.train_step
 
     def poisoning(self, batch, stop):
         result = real_step(self, batch, stop)
@@ -274,19 +277,19 @@ def test_weights_that_became_non_finite_are_never_saved(tmp_path, monkeypatch, c
                 next(self.net.parameters()).fill_(float("nan"))
         return result
 
-    monkeypatch.setattr(trainer.Trainer, "train_step", poisoning)
+    monkeypatch.setattr(Trainer, "train_step", poisoning)
     logdir = tmp_path / "nan"
     rc = cli.main(["train", "--logdir", str(logdir), *TINY, *RESUME, "--max-steps", "3",
                    "--save-every", "1"])
     assert rc == 1
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last.startswith(f"gwcnet train: error: step 2: refusing to write checkpoint "
-                           f"{logdir / trainer.LATEST}: 1 tensor(s) hold non-finite values (NaN or inf)"), last
-    assert last.endswith(f"the last good state is in {logdir / trainer.LATEST} (step 1)")
-    assert read_checkpoint(logdir / trainer.LATEST).step == 1
+                           f"{logdir / LATEST}: 1 tensor(s) hold non-finite values (NaN or inf)"), last
+    assert last.endswith(f"the last good state is in {logdir / LATEST} (step 1)")
+    assert read_checkpoint(logdir / LATEST).step == 1
 
 
 def test_new_run_refuses_a_used_logdir(tmp_path):
     run(tmp_path, "used", *RESUME, "--max-steps", "1")
-    with pytest.raises(trainer.TrainingError, match="already holds a run.*--resume"):
+    with pytest.raises(TrainingError, match="already holds a run.*--resume"):
         run(tmp_path, "used", *RESUME, "--max-steps", "1")

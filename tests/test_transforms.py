@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from gwcnet import transforms as T
+from gwcnet.data import transforms as T
 
 
 def _sample(h=40, w=60, seed=0, disp_value=None):

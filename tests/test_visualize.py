@@ -1,11 +1,12 @@
-"""Tests of gwcnet.visualize: colour maps, colour bar and error maps."""
+"""Tests of gwcnet.inference.visualize: colour maps, colour bar and error maps."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gwcnet import io, visualize
+from gwcnet.data import io
+from gwcnet.inference import visualize
 
 
 def test_colorize_ends_and_monotone_luminance_halves():

@@ -40,16 +40,16 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from gwcnet import baselines  # noqa: E402
-from gwcnet import datasets as gdata  # noqa: E402
-from gwcnet.checkpoint import CheckpointError, read_checkpoint, save_model  # noqa: E402
-from gwcnet.demo import load_motorcycle, predict_motorcycle  # noqa: E402
-from gwcnet.evaluate import evaluate_dataset, synthetic_config  # noqa: E402
-from gwcnet.model import build_model, resolve_variant  # noqa: E402
-from gwcnet.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH, load_pretrained,  # noqa: E402
+from gwcnet.inference import baselines  # noqa: E402
+from gwcnet.data import datasets as gdata  # noqa: E402
+from gwcnet.model.checkpoint import CheckpointError, read_checkpoint, save_model  # noqa: E402
+from gwcnet.inference.demo import load_motorcycle, predict_motorcycle  # noqa: E402
+from gwcnet.inference.evaluate import evaluate_dataset, synthetic_config  # noqa: E402
+from gwcnet.model.network import build_model, resolve_variant  # noqa: E402
+from gwcnet.model.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH, load_pretrained,  # noqa: E402
                                read_registry, sha256_of)
-from gwcnet.synthetic import NATURAL_IMAGES  # noqa: E402
-from gwcnet.transforms import eval_transform, parse_size  # noqa: E402
+from gwcnet.data.synthetic import NATURAL_IMAGES  # noqa: E402
+from gwcnet.data.transforms import eval_transform, parse_size  # noqa: E402
 
 MAX_BYTES = 16 * 2 ** 20
 FP16_MAX = 65504.0
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         "model": ckpt.name, "maxdisp": ckpt.maxdisp, "variant": ckpt.variant,
         "parameters": sum(t.numel() for t in model.parameters()),
         "stored_dtype": "float16", "loaded_dtype": "float32",
-        "data": (f"gwcnet.synthetic procedural pairs rendered on the fly at the crop size "
+        "data": (f"gwcnet.data.synthetic procedural pairs rendered on the fly at the crop size "
                  f"(disparities up to 0.75 x maxdisp), textures from scikit-image's photographs "
                  f"{', '.join(NATURAL_IMAGES)}; no real stereo data" if dataset == "synthetic"
                  else f"{dataset} ({args.get('trainlist') or 'default list'})"),

@@ -21,7 +21,7 @@
 # wrote the card of the whole (both stages, total steps and GPU time, the joined curve).
 #
 # Expects the extension built (pip install -e .).  Where the machine has no scikit-image,
-# GWCNET_SKIMAGE_DATA names a copy of its data files (python -m gwcnet.skimage_data DIR).
+# GWCNET_SKIMAGE_DATA names a copy of its data files (python -m gwcnet.data.skimage_data DIR).
 set -uo pipefail
 cd "$(dirname "$0")/.." || exit 1
 RUN=${RUN:-runs/gc-synthetic}
