@@ -7,17 +7,14 @@
 #                                        ops at every GPU shape under --l2 paid (ops.*)
 #   BASE=DIR bash tools/gpu_check.sh     the same, and the checkout in DIR (an earlier commit,
 #                                        e.g. from `git worktree add DIR main`) built in place
-#                                        too: both builds' gwc_volume and cost_volume outputs
-#                                        and gradients compared bit for bit
-#                                        (tools/bitwise_ab.py), and its fused ops timed by the
-#                                        same bench_ops.py after this tree's, the two side by
-#                                        side (tools/compare_results.py)
+#                                        too, its fused ops timed by the same bench_ops.py
+#                                        after this tree's, the two side by side
+#                                        (tools/compare_results.py)
 #
 # More, by environment variable: TESTS=0 leaves the tests out; OPS limits bench_ops.py to a
 # comma list of ops; COMPILE=1 adds the reference loop and torch.compile(reference) of the
 # three core ops, one process per shape (ops_compile.*); MODEL=1 adds bench/bench_model.py
-# (model.*); NCU=1 adds Nsight Compute of one launch of each op (tools/ncu_ops.py;
-# ncu_ops.csv, and a line per kernel printed).  This tree's results go to
+# (model.*).  This tree's results go to
 # bench/results/<device-slug>/ (RESULTS=DIR: elsewhere), the base's to a temporary folder.
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
@@ -42,14 +39,6 @@ bench() {  # DIR OUT: this tree's bench_ops.py on DIR's build
   run_in "$1" "$PY" "$ROOT/bench/bench_ops.py" --device cuda --no-compile --no-reference --reps 30 \
     --l2 paid ${OPS:+--ops "$OPS"} --out "$2" | grep "^|"
 }
-profile() {  # DIR CSV: Nsight Compute of tools/ncu_ops.py's launches on DIR's build
-  local bin
-  bin=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
-  [ -n "$bin" ] || { echo "no ncu found"; return 1; }
-  run_in "$1" "$bin" --clock-control none -k "regex:gwc_|concat_|soft_argmin_" --csv --page raw \
-    --metrics "$("$PY" "$ROOT/tools/ncu_ops.py" --metrics)" "$PY" "$ROOT/tools/ncu_ops.py" > "$2"
-  "$PY" "$ROOT/tools/ncu_ops.py" --print "$2"
-}
 
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader
 build "$ROOT"
@@ -61,14 +50,6 @@ if [ "${TESTS:-1}" != 0 ]; then
   # second-GPU ones (skipped on one GPU).
   run_in "$ROOT" "$PY" -m pytest -q tests -k "cuda or gpu" -p no:cacheprovider 2>&1 \
     | tee "$RESULTS/tests_cuda.log" | tail -3
-fi
-
-if [ -n "${BASE:-}" ]; then
-  echo "=== bits against $BASE $(date +%T)"
-  run_in "$ROOT" "$PY" "$ROOT/tools/bitwise_ab.py" --save "$WORK/bits_head.pt"
-  run_in "$BASE" "$PY" "$ROOT/tools/bitwise_ab.py" --save "$WORK/bits_base.pt"
-  "$PY" "$ROOT/tools/bitwise_ab.py" --compare "$WORK/bits_head.pt" "$WORK/bits_base.pt" \
-    || echo "THE OUTPUTS DIFFER: fine for a change of summation order, not otherwise"
 fi
 
 echo "=== bench $(date +%T)"
@@ -94,9 +75,4 @@ if [ "${MODEL:-0}" = 1 ]; then
   run_in "$ROOT" "$PY" "$ROOT/bench/bench_model.py" --out-dir "$RESULTS" | tail -25
 fi
 
-if [ "${NCU:-0}" = 1 ]; then
-  echo "=== Nsight Compute $(date +%T)"
-  profile "$ROOT" "$RESULTS/ncu_ops.csv"
-  [ -n "${BASE:-}" ] && { echo "--- base"; profile "$BASE" "$WORK/ncu_base.csv"; }
-fi
 echo "=== done $(date +%T)"

@@ -5,7 +5,7 @@ sum points at gaps (host work, synchronisation); an unexpected kernel, at extra 
 it when a fwd+bwd row of bench_ops.py is slower than its forward and backward kernels
 would make it, or to see what else a step launches.
 
-    python tools/profile_steps.py [--ops gwc_volume,concat_volume,cost_volume,soft_argmin]
+    python bench/profile_ops.py [--ops gwc_volume,concat_volume,cost_volume,soft_argmin]
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from torch.profiler import ProfilerActivity, profile
 
 import gwc_ops
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_ops import median_time  # noqa: E402  (bench/ is a folder of scripts)
 
 B, C, H, W, D, G, CC = 1, 320, 128, 240, 48, 40, 12  # Scene Flow test shape
