@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import subprocess
@@ -32,14 +33,32 @@ class Result:
     stderr: str
 
 
-def run_batch(tmp_path: Path, *command_lines: list) -> list[Result]:
+def without_permission_override() -> None:
+    """For ``preexec_fn``: the child, even as root, is refused what file permissions refuse.
+
+    Root passes every permission check through CAP_DAC_OVERRIDE (and CAP_DAC_READ_SEARCH), and
+    CI runs as root; dropping both from the capability bounding set before ``exec`` leaves the
+    new program without them, so a read-only folder refuses it as it refuses a user."""
+    if os.geteuid() != 0:
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH):
+        if libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) failed")
+
+
+PR_CAPBSET_DROP, CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH = 24, 1, 2  # linux/prctl.h, capability.h
+
+
+def run_batch(tmp_path: Path, *command_lines: list, preexec_fn=None) -> list[Result]:
     """Run the command lines (lists of str / Path) one after the other in one child process
-    (see ``cli_batch.py``), in ``tmp_path``."""
+    (see ``cli_batch.py``), in ``tmp_path``; ``preexec_fn`` as for :class:`subprocess.Popen`
+    (e.g. :func:`without_permission_override`)."""
     argvs = [[str(a) for a in argv] for argv in command_lines]
     results = tmp_path / f"results_{time.monotonic_ns()}.json"
     proc = subprocess.run([sys.executable, str(REPO / "tests" / "cli_batch.py"), str(results)],
                           input=json.dumps(argvs), capture_output=True, text=True, env=ENV,
-                          cwd=tmp_path, timeout=900)
+                          cwd=tmp_path, timeout=900, preexec_fn=preexec_fn)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return [Result(**r) for r in json.loads(results.read_text())]
 
@@ -97,10 +116,15 @@ class Running:
                       "".join(self.stderr))
 
 
-def start(argv: list, cwd: Path) -> Running:
-    """Start ``python -m gwcnet ARGV`` in ``cwd``."""
+def start(argv: list, cwd: Path, preamble: str = "") -> Running:
+    """Start ``python -m gwcnet ARGV`` in ``cwd``; with ``preamble``, that Python code runs
+    first in the same process (to slow a step down where the test needs it, say)."""
     argv = [str(a) for a in argv]
-    proc = subprocess.Popen([sys.executable, "-m", "gwcnet", *argv], env=ENV, cwd=cwd,
+    command = ["-m", "gwcnet", *argv]
+    if preamble:
+        command = ["-c", f"{preamble}\nimport sys\nfrom gwcnet.cli import main\n"
+                         f"sys.exit(main({argv!r}))"]
+    proc = subprocess.Popen([sys.executable, *command], env=ENV, cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     running = Running(argv, proc)
     for stream, lines in ((proc.stdout, running.stdout), (proc.stderr, running.stderr)):

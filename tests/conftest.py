@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import tempfile
+from pathlib import Path
 
 import pytest
 import torch
@@ -16,15 +18,15 @@ DEVICES = [
 
 FLOAT_DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]
 
-# The tests of tensors past 2^31 elements take several GB: on CUDA they run wherever the
-# GPU has the memory; on the CPU (minutes, and more memory than CI may have) only when
-# GWC_TEST_LARGE=1 asks for them.
+# The tests of tensors past 2^31 elements take several GB: they run wherever the device has
+# the memory (require_memory), on the CPU one at a time across xdist workers (the
+# `large_cpu` fixture below) in 20-70 s each on 2 cores; GWC_TEST_LARGE=0 skips the CPU ones.
 LARGE_DEVICES = [
     pytest.param(
         "cpu",
-        marks=pytest.mark.skipif(
-            os.environ.get("GWC_TEST_LARGE") != "1", reason="set GWC_TEST_LARGE=1 to run it on the CPU"
-        ),
+        marks=[pytest.mark.large_cpu,
+               pytest.mark.skipif(os.environ.get("GWC_TEST_LARGE") == "0",
+                                  reason="GWC_TEST_LARGE=0 skips the large CPU tests")],
     ),
     pytest.param("cuda", marks=pytest.mark.skipif(not CUDA, reason="CUDA is not available")),
 ]
@@ -69,6 +71,7 @@ BAD_FEATURES = [
 def pytest_configure(config):
     config.addinivalue_line("markers", "cuda: needs a CUDA GPU")
     config.addinivalue_line("markers", "slow: takes more than a few seconds on 2 CPU cores")
+    config.addinivalue_line("markers", "large_cpu: needs over 10 GB of memory, one at a time")
     workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
     if workers:
         # Under pytest-xdist (`make test` runs one worker per core), each worker and the
@@ -224,15 +227,50 @@ def capture_and_replay(step, leaves):
     return captured, step()
 
 
+def _available_memory() -> int:
+    """Bytes of memory the kernel can give without swapping (MemAvailable: free memory plus
+    the page cache it can drop), or the free pages where /proc/meminfo is absent."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+
+
+# What the CPU's other processes (another xdist worker: up to ~2 GB) may still need while a
+# large test runs.
+CPU_HEADROOM = 2 * 2**30
+
+
 def require_memory(device, nbytes):
-    """Skips the test unless nbytes are free on device."""
+    """Skips the test unless nbytes are free on device (on the CPU, with CPU_HEADROOM to spare)."""
     if device == "cuda":
         torch.cuda.empty_cache()
         free = torch.cuda.mem_get_info()[0]
     else:
-        free = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+        free = _available_memory() - CPU_HEADROOM
     if free < nbytes:
         pytest.skip(f"needs {nbytes / 2**30:.1f} GiB free on {device}, {free / 2**30:.1f} GiB are")
+
+
+@pytest.fixture(autouse=True)
+def large_cpu(request):
+    """Tests marked large_cpu run one at a time across processes (an exclusive lock on a file
+    in the temporary folder), so that two xdist workers never hold two of them in memory."""
+    if request.node.get_closest_marker("large_cpu") is None:
+        yield
+        return
+    import fcntl  # POSIX: the one place of the suite that needs it
+
+    with open(Path(tempfile.gettempdir()) / "gwc_ops_large_cpu_tests.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def rows_to_check(h, w, index):

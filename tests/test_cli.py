@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 import gwcnet
-from cli_helpers import ENV, assert_error, run_batch, start
+from cli_helpers import ENV, assert_error, run_batch, start, without_permission_override
 from data_trees import make_kitti_tree, make_middlebury_tree, make_sceneflow_tree
 from gwcnet import cli
 from gwcnet.data import io
@@ -217,15 +217,17 @@ def test_outputs_that_cannot_be_written_are_refused_before_any_work(files, tmp_p
     assert blocker.read_text() == "an earlier result\n"
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,
-                    reason="root writes into read-only folders")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux capabilities")
 def test_read_only_output_folder_is_refused(files, tmp_path):
+    """Also as root (CI): the command runs without the capability that lets root write
+    anywhere, as a user would."""
     folder = tmp_path / "ro"
     folder.mkdir()
     folder.chmod(0o555)
     try:
         (result,) = run_batch(tmp_path, ["predict", "--left", files["left"], "--right",
-                                         files["right"], *files["model"], "--out", folder])
+                                         files["right"], *files["model"], "--out", folder],
+                              preexec_fn=without_permission_override)
     finally:
         folder.chmod(0o755)
     assert_error(result, 2, f"--out {folder}: cannot write there (Permission denied)")

@@ -139,7 +139,7 @@ def test_backward_op_bad_grad():
 
 
 @pytest.mark.skipif(not CUDA, reason="CUDA is not available")
-def test_device_mismatch():
+def test_inputs_on_the_cpu_and_cuda_are_refused():
     gl, gr, cl, cr = make_inputs((1, 4, 2, 3, 6, 4, 2), torch.float32, "cpu", True)
     with pytest.raises(RuntimeError, match="same device"):
         gwc_ops.cost_volume(gl, gr, cl.cuda(), cr.cuda(), 4, 2)

@@ -17,6 +17,7 @@ from authors_fixtures import NAMES, authors_checkpoint, load_io, needs_fixtures,
 from conftest import DEVICES
 
 import gwcnet
+from gwcnet.inference.export import untrained_model
 from gwcnet.model.network import disparity_loss
 from gwcnet.model.ops import IMPLS, get_ops
 
@@ -161,6 +162,34 @@ def test_fused_matches_reference_forward_and_parameter_gradients(name, device):
         )
 
 
+@needs_both_impls
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("name", NAMES)
+def test_fused_matches_reference_in_eval_mode_with_fixed_statistics(name, device):
+    """Eval mode with fixed running statistics and costs of order 1 (the weights of
+    export.untrained_model): unlike train mode, where BatchNorm normalises any scale of the
+    cost volume away, every layer here sees the volume's values, so a fused volume off by a
+    factor (x4: 15-22 px) or a wrong head fails.  Measured on a 2-core x86 CPU: at most
+    5e-5 px apart, parameter gradients at most 2.6e-6 apart (relative L2)."""
+    left, right = (t.to(device) for t in _stereo_pair(1, 64, 128))
+    gt = torch.rand(1, 64, 128, generator=torch.Generator().manual_seed(1)).to(device) * 48
+    results = {}
+    with torch.backends.cudnn.flags(enabled=True, benchmark=False, deterministic=True,
+                                    allow_tf32=False):
+        for impl in IMPLS:
+            model = untrained_model(name, 48, impl, base_channels=8).to(device)
+            (pred,) = model(left, right)
+            torch.nn.functional.smooth_l1_loss(pred, gt).backward()
+            results[impl] = (pred.detach(), {n: p.grad for n, p in model.named_parameters()
+                                             if p.grad is not None})
+    (ref, ref_grads), (fused, fused_grads) = results["reference"], results["fused"]
+    assert (fused - ref).abs().max().item() < 2e-4
+    assert fused_grads.keys() == ref_grads.keys() and len(ref_grads) > 200
+    for n, g in ref_grads.items():
+        rel = ((fused_grads[n] - g).norm() / g.norm().clamp_min(1e-30)).item()
+        assert rel < 5e-5, f"gradient of {n}: relative L2 {rel:.3g}"
+
+
 # --- structure, variants, init ---------------------------------------------------------------
 
 
@@ -230,11 +259,16 @@ def test_bf16_autocast_gives_float32_disparity():
      (torch.bfloat16, torch.float32), (torch.float16, torch.float32)],
 )
 def test_disparity_head_keeps_full_precision_and_upcasts_half_types(impl, dtype, out_dtype):
-    cost = torch.randn(1, 1, 4, 4, 8, dtype=torch.float64)
-    pred = get_ops(impl).disparity_head(cost.to(dtype), 16, (16, 32))
+    """The head computes in float32 (float64 for float64) whatever the cost's type: judged
+    against float64 on the same (rounded) cost, over maxdisp 192's planes.  float32 gives at
+    most 1.0e-4 px here (both impls, 5 seeds); a head computed in bfloat16 is 0.35 px off, so
+    the bound 5e-4 px tells them apart."""
+    gen = torch.Generator().manual_seed(0)
+    cost = (2 * torch.randn(1, 1, 48, 4, 8, dtype=torch.float64, generator=gen)).to(dtype)
+    pred = get_ops(impl).disparity_head(cost, 192, (16, 32))
     assert pred.dtype == out_dtype and pred.shape == (1, 16, 32)
-    exact = get_ops("reference").disparity_head(cost, 16, (16, 32))
-    tol = 1e-12 if dtype == torch.float64 else 1e-4 if dtype == torch.float32 else 0.2
+    exact = get_ops("reference").disparity_head(cost.double(), 192, (16, 32))
+    tol = 1e-12 if dtype == torch.float64 else 5e-4
     assert (pred.double() - exact).abs().max().item() < tol
 
 

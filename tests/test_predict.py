@@ -21,6 +21,7 @@ import gwcnet
 from gwcnet import cli
 from gwcnet.data import io
 from gwcnet.inference import visualize
+from gwcnet.inference.export import untrained_model
 from gwcnet.inference.predict import predict
 from gwcnet.errors import Interrupted
 from gwcnet.signals import interrupts_deferred
@@ -186,15 +187,18 @@ def test_real_model_matches_authors_pipeline(tiny_model):
     np.testing.assert_allclose(disp, full[11:, :53], rtol=1e-5, atol=1e-5)
 
 
-def test_fused_and_reference_agree(tiny_model):
+def test_fused_and_reference_agree_on_an_unsaturated_model():
+    """predict() with either impl, on weights whose costs are of order 1
+    (export.untrained_model; the default init saturates the softmax to an argmax, which hides
+    a scaled volume): 3e-6 px apart on a 2-core x86 CPU, where a fused volume x4 moves the
+    disparities by 1.9 px."""
+    model = untrained_model("gwcnet-gc", 16, "reference", base_channels=2)
     left, right = _stereo_pair(32, 48, 3, seed=4)
-    ref = predict(tiny_model, left, right)
-    tiny_model.impl = "fused"
-    try:
-        fused = predict(tiny_model, left, right)
-    finally:
-        tiny_model.impl = "reference"
-    np.testing.assert_allclose(fused, ref, rtol=1e-4, atol=1e-4)
+    ref = predict(model, left, right)
+    model.impl = "fused"
+    fused = predict(model, left, right)
+    assert ref.std() > 0.1  # not saturated: the disparities vary over the image
+    np.testing.assert_allclose(fused, ref, rtol=0, atol=1e-4)
 
 
 def test_real_model_bf16_runs(tiny_model):

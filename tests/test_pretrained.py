@@ -23,7 +23,8 @@ import gwcnet
 from gwcnet import cli
 from gwcnet.model import pretrained
 from gwcnet.model.checkpoint import read_checkpoint
-from gwcnet.inference.demo import load_motorcycle
+from gwcnet.inference.demo import load_motorcycle, predict_motorcycle
+from gwcnet.inference.metrics import disparity_metrics
 from gwcnet.data.synthetic import SyntheticConfig, render_pair
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -335,28 +336,63 @@ def test_damaged_shipped_weights_are_an_error_not_a_fallback(tmp_path, exported,
 
 # ----------------------------------------------------------------- the shipped weights
 
-SHIPPED = NAME in pretrained.available()
+@pytest.fixture(scope="module")
+def shipped_model():
+    """The weights that ship (a missing file is a packaging error, not a reason to skip)."""
+    assert NAME in pretrained.available(), f"{pretrained.REGISTRY_PATH} lists no file for {NAME}"
+    return gwcnet.load_pretrained()
 
 
-@pytest.mark.skipif(not SHIPPED, reason=f"no pretrained weights ship yet: the registry "
-                    f"({pretrained.REGISTRY_PATH}) lists no file for {NAME}; "
-                    f"tools/export_weights.py adds them")
-def test_shipped_weights_see_depth_in_a_synthetic_pair():
+def test_shipped_weights_see_depth_in_a_synthetic_pair(shipped_model):
     """The shipped model on synthetic validation-style pairs (128x256, disparities up to 48 px,
     never seen in training: seeds outside its data sets' keys): mean EPE over the
-    non-occluded pixels below 8 px.  The weights of record score 5.15 px (0.5-13.4 px a pair:
-    the generator's textureless and repetitive scenes are hard), random weights about 30."""
-    model = gwcnet.load_pretrained()
-    card = pretrained.model_card(NAME)["card"]
-    assert card["steps"] and card["command"].startswith("gwcnet train")
-    assert card["metrics"]["motorcycle"]["gwcnet"]["epe"] > 0
+    non-occluded pixels.  The weights of record score 5.15 px (0.5-13.4 px a pair: the
+    generator's textureless and repetitive scenes are hard), random weights about 30; the
+    bound leaves 5% to rounding across machines."""
     cfg = SyntheticConfig(height=128, width=256, max_disp=48.0)
     errors = []
     for seed in range(4):
         pair = render_pair([987654, seed], cfg)
-        disp = gwcnet.predict(model, pair.left, pair.right)
+        disp = gwcnet.predict(shipped_model, pair.left, pair.right)
         errors.append(float(np.abs(disp - pair.disparity)[pair.nonoccluded].mean()))
-    assert np.mean(errors) < 8.0, errors
+    assert np.mean(errors) < 5.4, errors
+
+
+@pytest.mark.slow
+def test_shipped_weights_reproduce_their_card_on_motorcycle(shipped_model):
+    """Full-size Motorcycle (as the card was scored, float32 on the CPU): EPE and bad-2.0
+    within rounding of the card's.  On a 2-core x86 CPU it gives the card's values exactly;
+    1% noise on every weight moves the EPE by 6e-3 px, the bound's size, and a worse
+    checkpoint (1.86 -> 2.36 px, 14.5 -> 21.7%) is far outside."""
+    scores = pretrained.model_card(NAME)["card"]["metrics"]["motorcycle"]
+    assert scores["maxdisp"] == shipped_model.maxdisp and scores["amp"] == "none"
+    left, right, gt = load_motorcycle()
+    disp, _ = predict_motorcycle(shipped_model, 1.0, None, (left, right))
+    valid = np.isfinite(gt)
+    m = disparity_metrics(disp, gt, valid)
+    card = scores["gwcnet"]
+    assert int(valid.sum()) == card["pixels"]
+    assert abs(m["epe"] - card["epe"]) < 5e-3, (m, card)
+    assert abs(m["thres2"] - card["bad2"]) < 1e-3, (m, card)
+
+
+def test_readme_states_the_card_values():
+    """One source of truth: the README's numbers of the shipped weights are the card's."""
+    card = pretrained.model_card(NAME)["card"]
+    moto, synth = card["metrics"]["motorcycle"], card["metrics"]["synthetic_validation"]
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    stated = (f"EPE {moto['gwcnet']['epe']:.2f} px, bad-2.0 {100 * moto['gwcnet']['bad2']:.1f}% "
+              f"(OpenCV SGBM: {moto['opencv_sgbm']['epe']:.2f} px, "
+              f"{100 * moto['opencv_sgbm']['bad2']:.1f}%)")
+    assert stated in readme, stated
+    stated = (f"{synth['scenes']} synthetic validation scenes ({synth['size']}, disparities to "
+              f"{int(0.75 * card['maxdisp'])} px): EPE {synth['epe']:.2f} px, D1 "
+              f"{100 * synth['d1']:.1f}%")
+    assert stated in readme, stated
+    steps = [stage["steps"] for stage in card["stages"]]
+    assert sum(steps) == card["steps"]
+    assert f"for {steps[0]} steps, then 2e-4 for {steps[1]};" in readme
+    assert f"{round(card['gpu_time_s'] / 60)} min on one H200" in readme
 
 
 def test_weights_are_package_data():

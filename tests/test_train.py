@@ -8,6 +8,7 @@ import os
 import re
 import signal
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -237,31 +238,46 @@ def test_sigterm_stops_after_the_step_in_progress(tmp_path):
     assert json.loads((logdir / "summary.json").read_text())["status"] == "interrupted"
 
 
+# Step 2 waits for the first Ctrl-C, then stays in the step for a minute: the second Ctrl-C
+# always lands in a step, and a run that ignored it would end a minute later, orderly.
+_HOLD_STEP_TWO = """
+import time
+from gwcnet.training.trainer import Trainer
+_step = Trainer.train_step
+def held(self, batch, stop_requested):
+    if self.step == 1:
+        deadline = time.monotonic() + 60
+        while not stop_requested() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(60)
+    return _step(self, batch, stop_requested)
+Trainer.train_step = held
+"""
+
+
 def test_a_second_ctrl_c_stops_at_once_without_a_traceback(tmp_path):
-    """The first Ctrl-C asks for a stop after the step; a second one stops at once (once a
-    traceback): status 130, one line saying what is on disk, no temporary file left."""
+    """The first Ctrl-C asks for a stop after the step; a second one, during that step, stops
+    at once: status 130 within seconds, one line saying what is on disk (step 1's checkpoint),
+    no temporary file left."""
     logdir = tmp_path / "twice"
-    run = _start_training(tmp_path, logdir, "--save-every", "1")
-    run.wait_until(lambda: (logdir / "steps.csv").is_file() and len(steps_csv(logdir)) >= 1,
-                   "the first step")
+    run = start(["train", "--logdir", logdir, *TINY, "--batch-size", "1", "--synthetic-size",
+                 "50", "--no-val", "--no-tensorboard", "--save-every", "1"], tmp_path,
+                preamble=_HOLD_STEP_TWO)
+    run.wait_until(lambda: (logdir / LATEST).is_file(), "the first step's checkpoint")
     run.proc.send_signal(signal.SIGINT)
-    run.wait_until(lambda: any("received SIGINT" in line for line in run.stderr),
+    run.wait_until(lambda: any("received SIGINT during step 2" in line for line in run.stderr),
                    "the first Ctrl-C was taken")
+    sent = time.monotonic()
     run.proc.send_signal(signal.SIGINT)
     result = run.finish()
+    assert time.monotonic() - sent < 30, "the second Ctrl-C did not stop the run at once"
     out = result.stderr
     assert result.code == 130 and "Traceback" not in out, out[-3000:]
     last = out.strip().splitlines()[-1]
-    # Almost always the second Ctrl-C lands in the step or the checkpoint write; on a machine
-    # fast enough, the orderly stop may be (nearly) over.
-    assert "done (interrupted)" in last or last.startswith(
-        "gwcnet train: interrupted by SIGINT: "), last
-    if "second SIGINT" in last:
-        assert re.fullmatch(r"gwcnet train: interrupted by SIGINT: second SIGINT: stopped at "
-                            r"once with \d+ step\(s\) done; (the last checkpoint is .* \(step "
-                            r"\d+\)|no checkpoint was written)", last), last
-    if (logdir / LATEST).is_file():
-        assert read_checkpoint(logdir / LATEST).step >= 1
+    assert re.fullmatch(r"gwcnet train: interrupted by SIGINT: second SIGINT: stopped at once "
+                        r"with 1 step\(s\) done; the last checkpoint is .*checkpoint_latest"
+                        r"\.ckpt \(step 1\)", last), last
+    assert read_checkpoint(logdir / LATEST).step == 1
     assert not list(logdir.glob(".*.tmp"))
 
 

@@ -3,7 +3,7 @@
 # needs before it lands, and how bench/results/<device>/ is refreshed.  Run it from
 # anywhere; it builds the extension in place, for the visible GPU (setup.py).
 #
-#   bash tools/gpu_check.sh              build; every CUDA test (tests_cuda.log); the fused
+#   bash tools/gpu_check.sh              build; every test (tests_gpu.log); the fused
 #                                        ops at every GPU shape under --l2 paid (ops.*)
 #   BASE=DIR bash tools/gpu_check.sh     the same, and the checkout in DIR (an earlier commit,
 #                                        e.g. from `git worktree add DIR main`) built in place
@@ -11,7 +11,8 @@
 #                                        after this tree's, the two side by side
 #                                        (tools/compare_results.py)
 #
-# More, by environment variable: TESTS=0 leaves the tests out; OPS limits bench_ops.py to a
+# More, by environment variable: TESTS=0 leaves the tests out, TESTS_K=EXPR runs those pytest's
+# -k selects (e.g. "cuda or gpu", the CUDA cases alone, in about 3 minutes); OPS limits bench_ops.py to a
 # comma list of ops; COMPILE=1 adds the reference loop and torch.compile(reference) of the
 # three core ops, one process per shape (ops_compile.*); MODEL=1 adds bench/bench_model.py
 # (model.*).  This tree's results go to
@@ -46,10 +47,10 @@ build "$ROOT"
 
 if [ "${TESTS:-1}" != 0 ]; then
   echo "=== tests $(date +%T)"
-  # Every CUDA case of the suite: the op tests' cuda parameters, the CUDA-only tests and the
-  # second-GPU ones (skipped on one GPU).
-  run_in "$ROOT" "$PY" -m pytest -q tests -k "cuda or gpu" -p no:cacheprovider 2>&1 \
-    | tee "$RESULTS/tests_cuda.log" | tail -3
+  # The whole suite, in one process (workers would contend for the GPU's memory): the CUDA
+  # cases, and the CPU ones on this machine's build and libraries.
+  run_in "$ROOT" "$PY" -m pytest -q tests ${TESTS_K:+-k "$TESTS_K"} -p no:cacheprovider 2>&1 \
+    | tee "$RESULTS/tests_gpu.log" | tail -3
 fi
 
 echo "=== bench $(date +%T)"
