@@ -104,19 +104,24 @@ def cost_volume(
     )
 
 
-def upsample_soft_argmin(cost: Tensor, max_disp: int, size) -> Tensor:
+def upsample_soft_argmin(cost: Tensor, max_disp: int, size, return_entropy: bool = False):
     """GwcNet's disparity head in three steps: trilinear upsampling, softmax, soft-argmin.
 
     cost: [B, 1, D', H', W'] or [B, D', H', W'] -> [B, H, W], with size = (H, W); the cost
     is upsampled to [B, 1, max_disp, H, W] by ``F.interpolate(mode="trilinear",
-    align_corners=False)`` as the authors' code does.
+    align_corners=False)`` as the authors' code does.  With ``return_entropy``, returns
+    (disparity, :func:`softmax_entropy` of the upsampled cost, detached), as
+    ``gwc_ops.upsample_soft_argmin`` does.
     """
     if cost.dim() == 4:
         cost = cost.unsqueeze(1)
     upsampled = F.interpolate(
         cost, [max_disp, size[0], size[1]], mode="trilinear", align_corners=False
-    )
-    return soft_argmin(upsampled.squeeze(1))
+    ).squeeze(1)
+    disparity = soft_argmin(upsampled)
+    if return_entropy:
+        return disparity, softmax_entropy(upsampled.detach())
+    return disparity
 
 
 def softmax_entropy(cost: Tensor) -> Tensor:

@@ -9,6 +9,9 @@
 ``predict``
     the inference helper of ``gwcnet.inference.predict``, imported on first access so that
     importing ``gwcnet`` stays light.
+``StereoPredictor(weights=None, device=None, amp=None, cuda_graphs=False, ...)``
+    a network ready for a loop over pairs: disparity, confidence and, with a calibration,
+    depth and points (``gwcnet.inference.predictor``; imported on first access too).
 
 The package, from the bottom up: ``model`` (the network, its fast path and the op bindings),
 ``data`` (image and disparity files, list files, data sets, the synthetic generator),
@@ -36,10 +39,14 @@ __all__ = [
     "GwcNet",
     "MODEL_NAMES",
     "predict",
+    "StereoPredictor",
 ]
+
+# Names imported on first access, and their modules.
+_LAZY = {"predict": "inference.predict", "StereoPredictor": "inference.predictor"}
 
 
 def __getattr__(name: str):
-    if name == "predict":
-        return importlib.import_module(f"{__name__}.inference.predict").predict
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,7 +8,10 @@ import argparse
 from ..data.skimage_data import load_motorcycle
 from ..errors import CommandError
 from ..files import prepare_output_dir
-from ..inference.demo import comparison, predict_motorcycle, resize, scaled_width
+from ..data.io import write_image
+from ..inference.confidence import entropy_mask
+from ..inference.demo import (CLOUD_KEEP, MOTORCYCLE_CALIBRATION, cloud_picture, comparison,
+                              predict_motorcycle_confidence, resize, scaled_width)
 from ..inference.metrics import disparity_metrics, format_metrics, valid_mask
 from ..inference.predict import write_prediction
 from ..inference.visualize import write_disparity_image
@@ -35,7 +38,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Run GwcNet on the Middlebury 2014 Motorcycle pair that ships with "
                     "scikit-image (741x500) and score it against its ground truth.  Writes "
                     "motorcycle_disp.pfm, motorcycle_disp.png (KITTI 16-bit), "
-                    "motorcycle_color.png, motorcycle_error.png and motorcycle_gt_color.png.")
+                    "motorcycle_color.png, motorcycle_error.png, motorcycle_gt_color.png and "
+                    "motorcycle_cloud.png (the point cloud of the surest pixels).")
     parser.add_argument("--scale", type=float, default=1.0,
                         help="resolution the network runs at, relative to 741x500, in (0, 1]; "
                              "--maxdisp counts pixels at that resolution (default: %(default)s)")
@@ -58,7 +62,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"model {loaded.model.name}, maxdisp {loaded.model.maxdisp} at scale {args.scale:g}, "
           f"impl {args.impl}, device {loaded.device}, amp {args.amp}")
     print(f"weights: {loaded.weights}")
-    disp, elapsed = predict_motorcycle(loaded.model, args.scale, args.amp, (left, right))
+    disp, entropy, elapsed = predict_motorcycle_confidence(loaded.model, args.scale, args.amp,
+                                                           (left, right))
     valid = valid_mask(gt, loaded.model.maxdisp / args.scale)
     # One colour range for prediction and ground truth, so that the two pictures compare.
     vmax = float(gt[valid].max())
@@ -74,7 +79,17 @@ def main(args: argparse.Namespace) -> int:
     label = (f"GwcNet ({loaded.weights})" if loaded.trained
              else "GwcNet (UNTRAINED random weights)")
     print("\n".join(comparison(disp, gt, left, right, label)))
-    print("wrote " + ", ".join(str(p) for p in written + [gt_picture]))
+    sure = entropy_mask(entropy, keep=CLOUD_KEEP) & valid
+    print(f"over the {100 * CLOUD_KEEP:.0f}% of pixels of lowest entropy: EPE "
+          f"{float(abs(disp - gt)[sure].mean()):.3f} px ({int(sure.sum())} with ground truth)")
+    cloud_path = out_dir / "motorcycle_cloud.png"
+    picture, count = cloud_picture(disp, entropy, left)
+    write_image(cloud_path, picture)
+    c = MOTORCYCLE_CALIBRATION
+    print(f"point cloud of those pixels: {count} points, seen from the upper left in "
+          f"{cloud_path}; calibration: {c.source}, focal {c.focal:g} px, baseline "
+          f"{c.baseline:g} mm, doffs {c.doffs:g} px")
+    print("wrote " + ", ".join(str(p) for p in written + [gt_picture, cloud_path]))
     if loaded.trained:
         shipped = loaded.weights.startswith("pretrained ")
         print(f"weights used: {loaded.weights} (shipped with gwcnet)" if shipped

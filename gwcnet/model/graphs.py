@@ -71,9 +71,12 @@ class GraphCache:
         self._failed: set = set()
 
     def __call__(self, model: nn.Module, forward: Callable[[Tensor, Tensor], List[Tensor]],
-                 left: Tensor, right: Tensor) -> List[Tensor]:
+                 left: Tensor, right: Tensor, variant: str = "") -> List[Tensor]:
+        """``forward(left, right)`` from the graph captured for these inputs and settings;
+        ``variant`` names what ``forward`` computes where that differs between calls (the
+        disparity alone, or with the entropy)."""
         key = (
-            tuple(left.shape), left.dtype, left.device, _autocast_state(),
+            variant, tuple(left.shape), left.dtype, left.device, _autocast_state(),
             torch.is_inference_mode_enabled(), model.impl, model.fast,
             tuple(t.data_ptr() for t in (*model.parameters(), *model.buffers())),
         )

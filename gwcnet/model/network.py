@@ -260,6 +260,7 @@ class GwcNet(nn.Module):
     forward(left, right): [B, 3, H, W] each (H, W multiples of 16) -> list of [B, H, W]
     disparities: four (from ``classif0``..``classif3``) in training mode, the last one alone
     in eval mode; float64 in a float64 model, float32 otherwise (also under autocast).
+    :meth:`disparity_and_entropy` (eval mode) also gives each pixel's softmax entropy.
     """
 
     def __init__(
@@ -393,16 +394,42 @@ class GwcNet(nn.Module):
 
     def forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
         """left, right: [B, 3, H, W] -> list of [B, H, W] disparities (see the class doc)."""
+        return self._dispatch(left, right, entropy=False)
+
+    def disparity_and_entropy(self, left: Tensor, right: Tensor) -> Tuple[Tensor, Tensor]:
+        """Eval mode: the disparity of :meth:`forward` and each pixel's softmax entropy.
+
+        left, right: [B, 3, H, W] as for :meth:`forward` -> (disparity [B, H, W], entropy
+        [B, H, W]), both float32 (float64 in a float64 model).  The entropy ``-sum_k p_k log
+        p_k`` of the final head's distribution over the ``maxdisp`` planes is 0 for a certain
+        pixel and ``log(maxdisp)`` for a uniform one: a confidence measure, without gradient.
+        It comes from the same pass as the disparity (the fused head computes both at once).
+
+        Raises:
+            RuntimeError: the model is in training mode.
+        """
+        if self.training:
+            raise RuntimeError("disparity_and_entropy needs eval mode (model.eval()): in "
+                               "training mode the network has four heads")
+        disparity, entropy = self._dispatch(left, right, entropy=True)
+        return disparity, entropy
+
+    def _dispatch(self, left: Tensor, right: Tensor, entropy: bool) -> List[Tensor]:
+        """The forward, from a CUDA graph where ``cuda_graphs`` applies (see the class doc)."""
         self._check_inputs(left, right)
+        forward = functools.partial(self._forward, entropy=entropy)
         if (self.cuda_graphs and left.is_cuda and not self.training
                 and not torch.is_grad_enabled() and not torch.compiler.is_compiling()
                 and not torch.jit.is_tracing()):
-            return graphs.cache_for(self)(self, self._forward, left, right)
-        return self._forward(left, right)
+            return graphs.cache_for(self)(self, forward, left, right,
+                                          variant="entropy" if entropy else "")
+        return forward(left, right)
 
-    def _forward(self, left: Tensor, right: Tensor) -> List[Tensor]:
+    def _forward(self, left: Tensor, right: Tensor, entropy: bool = False) -> List[Tensor]:
+        """The outputs (see the class doc); with ``entropy`` (eval mode), [disparity,
+        entropy] of the final head."""
         if self.fast:
-            return self._forward_fast(left, right)
+            return self._forward_fast(left, right, entropy)
         if self.activation_checkpointing:
             raise ValueError(
             "activation_checkpointing=True needs fast=True (the fast path implements it)"
@@ -424,9 +451,11 @@ class GwcNet(nn.Module):
             )
         else:
             stages = [(self.classif3, out3)]
+        if entropy:
+            return list(self._ops.disparity_head(self.classif3(out3), self.maxdisp, size, True))
         return [self._ops.disparity_head(classif(x), self.maxdisp, size) for classif, x in stages]
 
-    def _forward_fast(self, left: Tensor, right: Tensor) -> List[Tensor]:
+    def _forward_fast(self, left: Tensor, right: Tensor, entropy: bool = False) -> List[Tensor]:
         """forward on the fast path: the 3D network channels-last from the volume on."""
         (gwc_l, concat_l), (gwc_r, concat_r) = self._features(left, right)
         volume = self._ops.cost_volume(
@@ -445,6 +474,9 @@ class GwcNet(nn.Module):
         else:
             stages = [(self.classif3, out3)]
         size = (left.shape[2], left.shape[3])
+        if entropy:
+            cost = _classifier_fast(self.classif3, out3)
+            return list(self._ops.disparity_head(cost, self.maxdisp, size, True))
         return [
             self._ops.disparity_head(
                 run((classif,), functools.partial(_classifier_fast, classif), x), self.maxdisp,

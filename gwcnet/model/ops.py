@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import importlib
 from types import ModuleType
-from typing import Optional, Tuple
+from typing import Optional, Tuple, Union
 
 import torch
 from torch import Tensor
@@ -96,7 +96,8 @@ class Ops:
             gwc_left, gwc_right, concat_left, concat_right, max_disp, num_groups
         )
 
-    def disparity_head(self, cost: Tensor, maxdisp: int, size: Tuple[int, int]) -> Tensor:
+    def disparity_head(self, cost: Tensor, maxdisp: int, size: Tuple[int, int],
+                       return_entropy: bool = False) -> Union[Tensor, Tuple[Tensor, Tensor]]:
         """Full-resolution disparity from a low-resolution cost.
 
         Args:
@@ -104,17 +105,20 @@ class Ops:
                 resolution with D' = maxdisp // 4.
             maxdisp: number of disparity planes after upsampling.
             size: (H, W) of the output.
+            return_entropy: also return each pixel's softmax entropy (detached).
 
         Returns:
             [B, H, W] disparity ``sum_k k * softmax(upsampled cost)[k]``: float64 for a
-            float64 cost, float32 otherwise.
+            float64 cost, float32 otherwise; with ``return_entropy``, (disparity, entropy
+            ``-sum_k p_k log p_k`` [B, H, W] of the same dtype: 0 certain, log maxdisp
+            uniform).
         """
         # Half types are upcast (under autocast or in a half-precision model): a bf16 disparity
         # in [0, 192) would be quantised to steps of up to 1 px, far above the network's
         # accuracy. float32 and float64 costs keep their precision.
         if cost.dtype not in (torch.float32, torch.float64):
             cost = cost.float()
-        return self._fn.upsample_soft_argmin(cost, maxdisp, size)
+        return self._fn.upsample_soft_argmin(cost, maxdisp, size, return_entropy)
 
 
 _CACHE: dict = {}
