@@ -27,7 +27,8 @@ def run_all(left, right, cost):
     ):
         a, b = left.detach().clone().requires_grad_(), right.detach().clone().requires_grad_()
         out = fn(a, b)
-        out.backward(torch.ones_like(out) * 0.5 + torch.arange(out.numel(), device=out.device).view_as(out) % 3)
+        ramp = torch.arange(out.numel(), device=out.device).view_as(out) % 3
+        out.backward(torch.ones_like(out) * 0.5 + ramp)
         outs += [out.detach(), a.grad, b.grad]
     c = cost.detach().clone().requires_grad_()
     out = gwc_ops.soft_argmin(c)
@@ -35,14 +36,14 @@ def run_all(left, right, cost):
     return outs + [out.detach(), c.grad]
 
 
-def test_results_independent_of_thread_count():
+def test_volumes_and_soft_argmin_give_the_same_bits_on_one_thread_and_several():
     left, right = make_features((2, 8, 13, 29), torch.float32, "cpu", True)
     cost = make_cost((2, 11, 13, 29), torch.float32, "cpu", True)
     assert_independent_of_thread_count(lambda: run_all(left, right, cost))
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_backward_is_deterministic(device):
+def test_volumes_and_soft_argmin_give_the_same_bits_twice(device):
     left, right = make_features((2, 16, 9, 150), torch.float32, device, True)
     cost = make_cost((2, 60, 9, 150), torch.float32, device, True)
     for a, b in zip(run_all(left, right, cost), run_all(left, right, cost)):
@@ -51,7 +52,7 @@ def test_backward_is_deterministic(device):
 
 @pytest.mark.skipif(not CUDA, reason="CUDA is not available")
 @pytest.mark.parametrize("dtype", FLOAT_DTYPES, ids=str)
-def test_cpu_cuda_parity(dtype):
+def test_cuda_matches_the_cpu_in_every_dtype(dtype):
     left, right = make_features((2, 40, 7, 70), dtype, "cpu", True)
     cost = make_cost((2, 48, 7, 70), dtype, "cpu", True)
     cpu = run_all(left, right, cost)
@@ -62,7 +63,7 @@ def test_cpu_cuda_parity(dtype):
 
 
 @pytest.mark.skipif(not CUDA or torch.cuda.device_count() < 2, reason="needs 2 GPUs")
-def test_second_gpu_while_first_is_current():
+def test_ops_run_on_a_second_gpu_while_the_first_is_current():
     torch.cuda.set_device(0)
     left, right = make_features((1, 8, 5, 40), torch.float32, "cuda:1", True)
     cost = make_cost((1, 7, 5, 40), torch.float32, "cuda:1", True)
@@ -74,7 +75,7 @@ def test_second_gpu_while_first_is_current():
 
 
 @pytest.mark.skipif(not CUDA, reason="CUDA is not available")
-def test_cuda_graph_capture():
+def test_a_replayed_cuda_graph_gives_the_eager_result():
     left, right = make_features((2, 8, 6, 50), torch.float32, "cuda", True, True)
     cost = make_cost((2, 12, 6, 50), torch.float32, "cuda", True).requires_grad_()
 

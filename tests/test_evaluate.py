@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -11,18 +12,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from PIL import Image
 from torch import nn
 
-from gwcnet import build_model, save_model
-from gwcnet import cli
+from gwcnet import cli, load_model, predict, save_model
 from gwcnet.inference import evaluate as ev
 from gwcnet.data import io as gio
 from gwcnet.data.datasets import ListDataset, StereoDataset, open_dataset
 from gwcnet.data.lists import discover_kitti
-from gwcnet.data.transforms import eval_transform
+from gwcnet.data.transforms import eval_transform, normalize
+from gwcnet.inference.export import untrained_model
+from gwcnet.inference.metrics import disparity_metrics
 from gwcnet.signals import StopSignals
 from data_trees import make_kitti_tree, make_middlebury_tree
+from dtype_probe import ConvolutionDtypes
 
 
 class FixedModel(nn.Module):
@@ -208,36 +212,174 @@ TINY = ["--impl", "reference", "--device", "cpu", "--no-progress"]
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory) -> Path:
-    torch.manual_seed(0)
-    model = build_model("gwcnet-g", 16, "reference", base_channels=2)
+    """A reduced GwcNet-G (maxdisp 16) with the well-conditioned random weights of
+    ``untrained_model``: with the default initialisation the soft-argmin is nearly an argmax,
+    and bfloat16 rounding flips it by whole pixels (14 px seen), which no bound could tell from
+    a broken autocast."""
+    model = untrained_model("gwcnet-g", 16, "reference", base_channels=2)
     return save_model(model, tmp_path_factory.mktemp("ckpt") / "tiny.ckpt", step=0)
 
 
-def test_evaluate_command_on_synthetic(tmp_path, tiny_checkpoint, capsys):
-    rc = cli.main(["evaluate", "--loadckpt", str(tiny_checkpoint), "--synthetic-samples", "2",
-                   "--synthetic-size", "32x64", "--out", str(tmp_path), *TINY])
-    assert rc == 0
-    out = capsys.readouterr().out
+# KITTI 2015 validation images 1 and 6 (30x45): image 6's ground truth is dense, 5 px on its
+# top 15 rows and 20 px (beyond maxdisp 16) on the bottom 15, so exactly half of it counts.
+HALF_VALID = "000006_10.png"
+
+
+@pytest.fixture(scope="module")
+def kitti_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("kitti")
+    make_kitti_tree(root, 2015, train_ids=(1, 6), test_ids=(0, 1), h=30, w=45)
+    gt = np.full((30, 45), 5.0)
+    gt[15:] = 20.0
+    for folder in ("disp_occ_0", "disp_noc_0"):
+        gio.write_kitti_disparity(root / "training" / folder / HALF_VALID, gt)
+    return root
+
+
+def _evaluate(capsys, checkpoint, *argv) -> tuple[int, str, str]:
+    """``gwcnet evaluate --loadckpt checkpoint ARGV`` in this process: (status, stdout,
+    stderr)."""
+    capsys.readouterr()
+    code = cli.main(["evaluate", "--loadckpt", str(checkpoint), *map(str, argv), *TINY])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _report(folder: Path, name: str = "report_kitti2015_val.json") -> dict:
+    return json.loads((folder / name).read_text())
+
+
+def _submission(folder: Path) -> dict[str, np.ndarray]:
+    """{member: its uint16 values} of ``folder/submission.zip``, read from the zip itself."""
+    with zipfile.ZipFile(folder / "submission.zip") as zf:
+        out = {}
+        for name in zf.namelist():
+            with Image.open(io.BytesIO(zf.read(name))) as img:
+                out[name] = np.array(img).astype(np.int64)
+    return out
+
+
+def _padded_prediction(model, root: Path, name: str, size: tuple[int, int]) -> np.ndarray:
+    """The model's disparity of KITTI training image ``name`` zero-padded on the top and right
+    to ``size`` after normalisation (the kitti protocol), cropped back to the image."""
+    images = [torch.from_numpy(gio.read_image(root / "training" / d / name)).permute(2, 0, 1)
+              for d in ("image_2", "image_3")]
+    h, w = images[0].shape[-2:]
+    left, right = (F.pad(normalize(x.float()[None] / 255), (0, size[1] - w, size[0] - h, 0))
+                   for x in images)
+    with torch.no_grad():
+        return model(left, right)[-1][0, size[0] - h:, :w].numpy()
+
+
+def test_evaluate_reports_the_synthetic_validation_set(tmp_path, tiny_checkpoint, capsys):
+    code, out, _ = _evaluate(capsys, tiny_checkpoint, "--synthetic-samples", "2",
+                             "--synthetic-size", "32x64", "--out", tmp_path)
+    assert code == 0
     assert "synthetic val: 2 images  EPE" in out
-    report = json.loads((tmp_path / "report_synthetic_val.json").read_text())
+    report = _report(tmp_path, "report_synthetic_val.json")
     assert report["evaluated"] == 2 and report["weights"] == str(tiny_checkpoint)
     assert report["maxdisp"] == 16 and report["metrics"]["epe"] > 0
     assert (tmp_path / "report_synthetic_val.md").is_file()
 
 
-def test_evaluate_command_kitti_submission(tmp_path, tiny_checkpoint):
-    make_kitti_tree(tmp_path / "kitti", 2015, train_ids=(1,), test_ids=(0, 1), h=30, w=45)
-    rc = cli.main(["evaluate", "--loadckpt", str(tiny_checkpoint), "--dataset", "kitti2015",
-                   "--datapath", str(tmp_path / "kitti"), "--split", "test", "--protocol",
-                   "pad16", "--submission", "--out", str(tmp_path / "out"), *TINY])
-    assert rc == 0
-    sub = tmp_path / "out" / "submission_kitti2015_test"
-    with zipfile.ZipFile(sub / "submission.zip") as zf:
-        assert sorted(zf.namelist()) == ["disp_0/000000_10.png", "disp_0/000001_10.png"]
-    with Image.open(sub / "disp_0" / "000001_10.png") as img:
-        assert img.size == (45, 30)
-    report = json.loads((tmp_path / "out" / "report_kitti2015_test.json").read_text())
+def test_max_images_evaluates_the_first_n_samples(tmp_path, tiny_checkpoint, capsys):
+    code, out, _ = _evaluate(capsys, tiny_checkpoint, "--synthetic-samples", "4",
+                             "--synthetic-size", "32x64", "--max-images", "2", "--out", tmp_path)
+    assert code == 0 and "on 2 synthetic val images" in out
+    report = _report(tmp_path, "report_synthetic_val.json")
+    assert report["images"] == report["images_total"] == report["evaluated"] == 2
+    assert [e["name"] for e in report["per_image"]] == ["synthetic-val-1-000000",
+                                                        "synthetic-val-1-000001"]
+
+
+def test_min_valid_skips_an_image_with_a_smaller_valid_fraction(tmp_path, tiny_checkpoint,
+                                                                 kitti_root, capsys):
+    """Half of image 6's ground truth counts: kept at --min-valid 0.5 (the authors skip
+    smaller fractions only), skipped at 0.55."""
+    counts = {}
+    for min_valid in ("0.5", "0.55"):
+        out = tmp_path / min_valid
+        code, _, _ = _evaluate(capsys, tiny_checkpoint, "--dataset", "kitti2015", "--datapath",
+                               kitti_root, "--protocol", "pad16", "--min-valid", min_valid,
+                               "--out", out)
+        assert code == 0
+        report = _report(out)
+        assert report["images"] == 2 and report["per_image"][0]["name"].endswith("000001_10.png")
+        counts[min_valid] = (report["evaluated"], report["skipped_low_valid"],
+                             "skipped" in report["per_image"][1])
+    assert counts == {"0.5": (2, 0, False), "0.55": (1, 1, True)}
+
+
+def test_size_sets_the_padded_size_of_the_kitti_protocol(tmp_path, tiny_checkpoint, kitti_root,
+                                                         capsys):
+    """--protocol kitti --size 48x64: each image's metrics are those of the network run on it
+    padded to 48x64 (not to the default 384x1248, nor to multiples of 16: 32x48)."""
+    code, _, _ = _evaluate(capsys, tiny_checkpoint, "--dataset", "kitti2015", "--datapath",
+                           kitti_root, "--protocol", "kitti", "--size", "48x64", "--out",
+                           tmp_path)
+    assert code == 0
+    report = _report(tmp_path)
+    assert report["protocol"] == "kitti" and report["evaluated"] == 2
+    model = load_model(tiny_checkpoint, impl="reference")
+    for entry in report["per_image"]:
+        name = Path(entry["name"]).name
+        gt, valid = gio.read_disparity(kitti_root / "training" / "disp_occ_0" / name)
+        valid &= gt < 16
+        expected = disparity_metrics(_padded_prediction(model, kitti_root, name, (48, 64)), gt,
+                                     valid)
+        assert entry["epe"] == pytest.approx(expected["epe"], rel=1e-6), name
+        # The padding changes the result: the test tells 48x64 from the next size down.
+        other = disparity_metrics(_padded_prediction(model, kitti_root, name, (32, 48)), gt,
+                                  valid)
+        assert abs(other["epe"] - expected["epe"]) > 1e-4, name
+
+
+def test_kitti_submission_holds_each_prediction_times_256_rounded_at_the_image_size(
+        tmp_path, tiny_checkpoint, kitti_root, capsys):
+    out = tmp_path / "out"
+    code, stdout, _ = _evaluate(capsys, tiny_checkpoint, "--dataset", "kitti2015", "--datapath",
+                                kitti_root, "--split", "test", "--protocol", "pad16",
+                                "--submission", "--out", out)
+    assert code == 0
+    sub = out / "submission_kitti2015_test"
+    assert f"submission: {sub / 'submission.zip'}" in stdout
+    pngs = _submission(sub)
+    assert sorted(pngs) == ["disp_0/000000_10.png", "disp_0/000001_10.png"]
+    model = load_model(tiny_checkpoint, impl="reference")
+    for member, values in pngs.items():
+        name = Path(member).name
+        left, right = (gio.read_image(kitti_root / "testing" / d / name)
+                       for d in ("image_2", "image_3"))
+        # pad16 pads as predict() does: the same network input, the same disparity.
+        disp = predict(model, left, right)
+        assert values.shape == disp.shape == (30, 45)
+        np.testing.assert_array_equal(values, np.round(disp * 256), err_msg=member)
+    report = _report(out, "report_kitti2015_test.json")
     assert report["metrics"]["epe"] is None and report["images"] == 2
-    rc = cli.main(["evaluate", "--loadckpt", str(tiny_checkpoint), "--dataset", "kitti2015",
-                   "--datapath", str(tmp_path / "nothere"), "--out", str(tmp_path), *TINY])
-    assert rc == 2  # a clear one-line error, no traceback
+    code, _, err = _evaluate(capsys, tiny_checkpoint, "--dataset", "kitti2015", "--datapath",
+                             tmp_path / "nothere", "--out", tmp_path)
+    assert code == 2 and len(err.splitlines()) == 1 and "nothere" in err  # one line, no traceback
+
+
+# Largest |bf16 - float32| disparity of the tiny network on the two 30x45 KITTI test images
+# (outputs of about 7.5 px): 0.0084 px measured, 2/256 in the submission's units.  bfloat16
+# keeps 8 significant bits (a rounding error of up to 2^-8 of each value) and the network adds
+# the errors of its layers up; the PNG's rounding adds up to 1/256 px.
+BF16_TOL_PX = 0.02
+
+
+def test_amp_bf16_runs_the_network_in_bfloat16_close_to_float32(tmp_path, tiny_checkpoint,
+                                                                kitti_root, capsys):
+    runs = {}
+    for amp in ("none", "bf16"):
+        out = tmp_path / amp
+        with ConvolutionDtypes() as convolutions:
+            code, _, _ = _evaluate(capsys, tiny_checkpoint, "--dataset", "kitti2015",
+                                   "--datapath", kitti_root, "--split", "test", "--protocol",
+                                   "pad16", "--submission", "--amp", amp, "--out", out)
+        assert code == 0
+        assert _report(out, "report_kitti2015_test.json")["amp"] == amp
+        runs[amp] = (convolutions.dtypes, _submission(out / "submission_kitti2015_test"))
+    assert runs["none"][0] == {torch.float32} and runs["bf16"][0] == {torch.bfloat16}
+    error = max(np.abs(runs["bf16"][1][m] - values).max() for m, values in runs["none"][1].items())
+    assert error / 256 < BF16_TOL_PX, error / 256

@@ -23,9 +23,9 @@ from torch import nn
 
 import gwc_ops
 import gwcnet
+from dtype_probe import ConvolutionDtypes
 from gwcnet import cli
-from gwcnet.inference.export import (InferenceModule, export_aoti, export_program, export_pt2,
-                           untrained_model)
+from gwcnet.inference.export import InferenceModule, export_program, export_pt2, untrained_model
 
 ROOT = Path(__file__).resolve().parents[1]
 _ONNX_MODULES = ("onnx", "onnxruntime", "onnxscript")
@@ -60,6 +60,22 @@ def _stereo_pair(batch, height, width, seed=1):
 @pytest.fixture(scope="module")
 def tiny_model():
     return untrained_model(maxdisp=32, base_channels=2)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tiny_model, tmp_path_factory):
+    """tiny_model saved, for ``gwcnet export --loadckpt``."""
+    return gwcnet.save_model(tiny_model, tmp_path_factory.mktemp("tiny") / "tiny.ckpt")
+
+
+def _cli_export(capsys, *argv):
+    """Runs ``gwcnet export ARGV`` in this process; (stdout, stderr), after checking that it
+    succeeded."""
+    capsys.readouterr()
+    code = cli.main(["export", *map(str, argv)])
+    out, err = capsys.readouterr()
+    assert code == 0, err[-3000:]
+    return out, err
 
 
 # Runs in a fresh interpreter: loads an exported file with torch and gwc_ops alone, runs it
@@ -284,17 +300,24 @@ def test_onnx_upsample_soft_argmin(variant, four_d):
 # ------------------------------------------------------------------------ GwcNet as ONNX
 
 
+# The opset the ONNX model test asks for: one above the default (the lowest the translations
+# support), so that the one export of the paper's network (half a minute) also shows that
+# ``--opset`` reaches the file.
+ONNX_TEST_OPSET = gwc_ops.onnx.MIN_OPSET + 1
+
+
 @pytest.fixture(scope="module")
 def onnx_export(tmp_path_factory):
-    """The paper's GwcNet-gc (maxdisp 192) exported by ``gwcnet export --format onnx``, with a
-    dynamic batch, height and width: (model, path of the .onnx, the command's stdout)."""
+    """The paper's GwcNet-gc (maxdisp 192) exported by ``gwcnet export --format onnx --opset
+    ONNX_TEST_OPSET``, with a dynamic batch, height and width: (model, path of the .onnx, the
+    command's stdout)."""
     folder = tmp_path_factory.mktemp("onnx_export")
     model = untrained_model("gwcnet-gc", 192)
     checkpoint = gwcnet.save_model(model, folder / "gwcnet-gc.ckpt")
     out = folder / "gwcnet-gc.onnx"
     result = subprocess.run(
         [sys.executable, "-m", "gwcnet", "export", "--format", "onnx", "--loadckpt",
-         str(checkpoint), "--out", str(out)],
+         str(checkpoint), "--opset", str(ONNX_TEST_OPSET), "--out", str(out)],
         cwd=ROOT, capture_output=True, text=True,
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -303,7 +326,7 @@ def onnx_export(tmp_path_factory):
 
 @pytest.mark.slow
 @needs_onnx
-def test_onnx_model_graph(onnx_export):
+def test_onnx_model_graph_is_standard_compact_at_the_opset_asked_with_named_axes(onnx_export):
     import onnx
 
     model, path, stdout = onnx_export
@@ -311,7 +334,7 @@ def test_onnx_model_graph(onnx_export):
     proto = onnx.load(str(path))
     onnx.checker.check_model(proto, full_check=True)
     assert {node.domain for node in proto.graph.node} <= {"", "ai.onnx"}
-    assert [o.domain for o in proto.opset_import] == [""] and proto.opset_import[0].version == 18
+    assert [(o.domain, o.version) for o in proto.opset_import] == [("", ONNX_TEST_OPSET)]
     assert len(proto.graph.node) <= 400, _op_types(proto)
     weights = sum(t.numel() * t.element_size() for t in model.state_dict().values()
                   if t.is_floating_point())
@@ -342,9 +365,14 @@ def test_onnx_model_matches_eager_at_two_sizes(onnx_export):
 # ------------------------------------------------------- torch.export, AOTInductor, trace
 
 
-def test_export_program_dynamic_batch_and_size(tiny_model, tmp_path):
-    path = export_pt2(tiny_model, tmp_path / "gwcnet.pt2")
-    assert tiny_model.training is False
+def test_cli_export_pt2_with_dynamic_batch_and_size_matches_eager(tiny_model, tiny_checkpoint,
+                                                                  tmp_path, capsys):
+    """``gwcnet export --format pt2`` of a checkpoint, loaded where only torch and gwc_ops are
+    imported, gives the eager network's disparities at two batch sizes and image sizes."""
+    path = tmp_path / "gwcnet.pt2"
+    stdout, _ = _cli_export(capsys, "--format", "pt2", "--loadckpt", tiny_checkpoint,
+                            "--out", path)
+    assert "inputs B x 3 x H x W (dynamic)" in stdout and f"wrote {path}" in stdout
     pairs = [_stereo_pair(1, 32, 48), _stereo_pair(3, 48, 80)]
     loaded = _run_in_fresh_process("pt2", path, pairs, tmp_path)
     assert loaded["gwcnet_imported"] is False
@@ -392,8 +420,12 @@ def test_export_arguments_are_checked(tiny_model, tmp_path):
 
 
 @pytest.mark.slow
-def test_export_aoti_package(tiny_model, tmp_path):
-    path = export_aoti(tiny_model, tmp_path / "gwcnet_aoti.pt2")
+def test_cli_export_aoti_package_matches_eager(tiny_model, tiny_checkpoint, tmp_path, capsys):
+    """``gwcnet export --format aoti`` (the one AOTInductor compilation of the tests, ~45 s)."""
+    path = tmp_path / "gwcnet_aoti.pt2"
+    stdout, _ = _cli_export(capsys, "--format", "aoti", "--loadckpt", tiny_checkpoint,
+                            "--device", "cpu", "--out", path)
+    assert f"wrote {path}" in stdout and "aoti_load_package" in stdout
     pairs = [_stereo_pair(1, 32, 48), _stereo_pair(2, 48, 80)]
     loaded = _run_in_fresh_process("aoti", path, pairs, tmp_path)
     assert loaded["gwcnet_imported"] is False
@@ -445,22 +477,39 @@ def test_untrained_model_is_seeded_and_well_conditioned():
 # --------------------------------------------------------------------------- gwcnet export
 
 
-def test_cli_export_pt2_untrained(tmp_path):
+# Largest |bf16 program - float32 eager| of the untrained GwcNet-G (maxdisp 16, outputs of 3 to
+# 8 px) on the test's pair: 0.11 px measured (mean 0.025).  bfloat16 keeps 8 significant bits
+# (a rounding error of up to 2^-8 of each value), and the errors of the 2D and 3D networks add
+# up in the matching costs that the soft-argmin averages.
+BF16_EXPORT_TOL_PX = 0.2
+
+
+def test_cli_export_pt2_untrained_bf16_runs_in_bfloat16_close_to_float32(tmp_path, capsys,
+                                                                         monkeypatch):
+    """``--untrained --amp bf16`` at a fixed size: the program's convolutions run in bfloat16,
+    its float32 disparities are those of the seeded untrained network to bfloat16 precision,
+    and another size is refused."""
+    monkeypatch.delenv("GWCNET_WEIGHTS", raising=False)
     out = tmp_path / "untrained.pt2"
-    result = subprocess.run(
-        [sys.executable, "-m", "gwcnet", "export", "--format", "pt2", "--untrained",
-         "--maxdisp", "48", "--height", "64", "--width", "128", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True,
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "64 x 128" in result.stdout and f"wrote {out}" in result.stdout
-    assert "UNTRAINED" in result.stderr
-    program = torch.export.load(str(out))
-    with torch.no_grad():
-        assert program.module()(*_stereo_pair(1, 64, 128)).shape == (1, 64, 128)
+    stdout, stderr = _cli_export(capsys, "--format", "pt2", "--untrained", "--model",
+                                 "gwcnet-g", "--maxdisp", "16", "--height", "32", "--width",
+                                 "48", "--amp", "bf16", "--out", out)
+    assert "inputs B x 3 x 32 x 48" in stdout and "UNTRAINED" in stderr
+    program = torch.export.load(str(out)).module()
+    pair = _stereo_pair(2, 32, 48)
+    (expected,) = _eager(untrained_model("gwcnet-g", 16), [pair])
+    with torch.no_grad(), ConvolutionDtypes() as convolutions:
+        got = program(*pair)
+    assert convolutions.dtypes == {torch.bfloat16}
+    assert got.dtype == torch.float32 and got.shape == expected.shape
+    error = (got - expected).abs().max().item()
+    assert error < BF16_EXPORT_TOL_PX, error
+    with pytest.raises(Exception, match="shape|size|Guard"), torch.no_grad():
+        program(*_stereo_pair(2, 48, 48))
 
 
-def test_cli_export_errors(tmp_path, capsys, monkeypatch):
+def test_cli_export_refuses_bad_options_in_one_line_and_writes_nothing(tmp_path, capsys,
+                                                                         monkeypatch):
     monkeypatch.delenv("GWCNET_WEIGHTS", raising=False)
     existing = tmp_path / "existing.pt2"
     existing.write_bytes(b"keep me")
@@ -482,5 +531,14 @@ def test_cli_export_errors(tmp_path, capsys, monkeypatch):
     assert cli.main(["export", "--format", "onnx", "--untrained", "--amp", "bf16", "--out",
                      str(tmp_path / "m.onnx")]) == 2
     assert "--amp bf16 applies to pt2 / aoti" in capsys.readouterr().err
+    # The default opset is the lowest the translations support; a lower one is refused.
+    args = cli.build_parser("export").parse_args(["export", "--format", "onnx", "--out", "m.onnx"])
+    assert args.opset == gwc_ops.onnx.MIN_OPSET
+    assert cli.main(["export", "--format", "onnx", "--untrained", "--model", "gwcnet-g",
+                     "--opset", str(gwc_ops.onnx.MIN_OPSET - 1), "--out",
+                     str(tmp_path / "m.onnx")]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"gwcnet export: error: opset_version must be >= {gwc_ops.onnx.MIN_OPSET}"), lines
     assert existing.read_bytes() == b"keep me"
     assert not (tmp_path / "out.pt2").exists() and not (tmp_path / "m.onnx").exists()

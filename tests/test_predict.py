@@ -201,10 +201,17 @@ def test_fused_and_reference_agree_on_an_unsaturated_model():
     np.testing.assert_allclose(fused, ref, rtol=0, atol=1e-4)
 
 
-def test_real_model_bf16_runs(tiny_model):
-    left, right = _stereo_pair(16, 32, 2)
-    disp = predict(tiny_model, left, right, amp="bf16")
-    assert disp.dtype == np.float32 and disp.shape == (16, 32) and np.isfinite(disp).all()
+def test_bf16_prediction_is_float32_and_close_to_float32_inference():
+    """amp="bf16" runs the network under bfloat16 autocast (8-bit mantissas: 0.10 px from
+    float32 at most on this unsaturated model, both impls, a 2-core x86 CPU) and returns
+    float32 disparities; amp ignored would give no difference at all."""
+    model = untrained_model("gwcnet-gc", 16, "fused", base_channels=2)
+    left, right = _stereo_pair(32, 48, 3)
+    exact = predict(model, left, right)
+    disp = predict(model, left, right, amp="bf16")
+    assert disp.dtype == np.float32 and disp.shape == (32, 48)
+    err = float(np.abs(disp - exact).max())
+    assert 1e-4 < err < 0.15, err
 
 
 # ------------------------------------------------------------------------------------- CLI

@@ -52,7 +52,7 @@ def test_meta_tensors_give_shapes():
 
 
 @pytest.mark.skipif(not CUDA, reason="CUDA is not available")
-def test_device_mismatch():
+def test_inputs_on_the_cpu_and_cuda_are_refused():
     left, right = make_features((1, 4, 3, 6), torch.float32, "cpu", True)
     with pytest.raises(RuntimeError, match="same device"):
         gwc_ops.gwc_volume(left, right.cuda(), 4, 2)

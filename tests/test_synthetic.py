@@ -1,6 +1,6 @@
-"""The procedural stereo generator (gwcnet.data.synthetic): seeding and determinism of the whole
-pair, disparity range, occlusions, exact sub-pixel and integer warps, the fast grid renderer
-against the exact point renderer, geometry with floors and thin structures, textures
+"""The procedural stereo generator (gwcnet.data.synthetic): a pair as a function of its seed,
+disparity range, occlusions, exact sub-pixel and integer warps, the fast grid renderer against
+the exact point renderer, geometry with floors and thin structures, textures
 (photographs, textureless, lattices) and the per-view camera.
 """
 
@@ -13,18 +13,21 @@ import pytest
 
 from gwcnet.data import skimage_data
 from gwcnet.data import synthetic
-from gwcnet.data.synthetic import (NATURAL_IMAGES, SyntheticConfig, SyntheticScene, _camera, _Texture,
-                              render_pair)
+from gwcnet.data.synthetic import (NATURAL_IMAGES, SyntheticConfig, SyntheticScene, _camera,
+                                   _Texture, render_pair)
 
 SMALL = SyntheticConfig(height=48, width=80, min_disp=1.0, max_disp=20.0)
 
 
-def test_synthetic_is_deterministic_and_seeded():
-    a, b, c = render_pair(7, SMALL), render_pair(7, SMALL), render_pair(8, SMALL)
+@pytest.mark.parametrize("seed,other", [(7, 8), ([3, 17, 0], [3, 18, 0])], ids=["int", "list"])
+def test_a_seed_gives_the_same_bytes_and_another_seed_another_scene(seed, other):
+    """An int seed, or [seed, index, split] as the data sets pass it."""
+    a, b, c = render_pair(seed, SMALL), render_pair(seed, SMALL), render_pair(other, SMALL)
     for field in ("left", "right", "disparity", "nonoccluded"):
-        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
-    assert not np.array_equal(a.left, c.left)
-    assert a.left.shape == (48, 80, 3) and a.left.dtype == np.float32
+        assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), field
+    assert not np.array_equal(a.left, c.left) and not np.array_equal(a.disparity, c.disparity)
+    assert a.left.shape == a.right.shape == (48, 80, 3)
+    assert a.left.dtype == a.right.dtype == a.disparity.dtype == np.float32
     assert a.disparity.shape == (48, 80) and a.nonoccluded.dtype == bool
     assert 0.0 <= a.left.min() and a.left.max() <= 1.0
 
@@ -87,7 +90,7 @@ def test_synthetic_integer_disparity_warp_is_bit_exact():
     assert np.abs(warped[~m] - pair.left[~m]).mean() > 0.01  # occlusions really differ
 
 
-def test_synthetic_subpixel_warp_is_close_and_photometric_views_differ():
+def test_synthetic_subpixel_warp_is_close_where_visible_and_far_where_occluded():
     cfg = SyntheticConfig(height=64, width=96, max_disp=24.0, photometric=False)
     pair = render_pair(5, cfg)
     warped = _warp_right_to_left(pair.right, pair.disparity)
@@ -96,17 +99,6 @@ def test_synthetic_subpixel_warp_is_close_and_photometric_views_differ():
     # Only interpolation error of a smooth texture remains (fine octaves are 1.5 px).
     assert err.mean() < 0.02, err.mean()
     assert np.abs(warped[~m] - pair.left[~m]).mean() > 5 * err.mean()
-    noisy = render_pair(5, SyntheticConfig(height=64, width=96, max_disp=24.0))
-    np.testing.assert_array_equal(noisy.disparity, pair.disparity)
-    assert np.abs(noisy.left - pair.left).mean() > 0.005  # photometric changes per view
-    assert np.abs(noisy.right - noisy.left).mean() > 0.0
-
-
-def test_synthetic_config_rejects_bad_values():
-    with pytest.raises(ValueError, match="min_disp"):
-        SyntheticConfig(min_disp=10, max_disp=5)
-    with pytest.raises(ValueError, match="max_slant"):
-        SyntheticConfig(max_slant=0.9)
 
 
 # Everything on: floors, many thin structures, slanted shapes.
@@ -117,16 +109,6 @@ BUSY = SyntheticConfig(height=64, width=112, min_disp=1.0, max_disp=32.0, max_th
 def _grid(cfg):
     ys, xs = np.mgrid[0:cfg.height, 0:cfg.width].astype(np.float64)
     return xs, ys
-
-
-def test_same_seed_same_bytes_for_every_output():
-    cfg = SyntheticConfig(height=64, width=128, max_disp=48.0)
-    a, b = render_pair([3, 17, 0], cfg), render_pair([3, 17, 0], cfg)
-    for field in ("left", "right", "disparity", "nonoccluded"):
-        assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), field
-    c = render_pair([3, 18, 0], cfg)
-    assert not np.array_equal(a.left, c.left) and not np.array_equal(a.disparity, c.disparity)
-    assert a.left.dtype == a.right.dtype == np.float32 and a.left.shape == (64, 128, 3)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -260,7 +242,8 @@ def test_data_folder_errors(tmp_path, monkeypatch, capsys):
                                                 "\\$GWCNET_SKIMAGE_DATA is not set"):
         skimage_data.data_dir()
     assert skimage_data.main([str(tmp_path / "copy")]) == 2
-    assert "gwcnet.data.skimage_data: error: scikit-image is not installed" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "gwcnet.data.skimage_data: error: scikit-image is not installed" in err
 
 
 @pytest.mark.parametrize("kind,natural,flat", [("natural", 1.0, 0.0), ("flat", 0.0, 1.0),
@@ -318,6 +301,7 @@ def test_photometric_effects_leave_geometry_alone_and_differ_per_view():
     np.testing.assert_array_equal(real.disparity, clean.disparity)
     np.testing.assert_array_equal(real.nonoccluded, clean.nonoccluded)
     np.testing.assert_array_equal(real.left * 255, np.round(real.left * 255))
+    assert np.abs(real.left - clean.left).mean() > 0.005
     # Each view has its own exposure: their brightness ratio is not the scene's.
     ratio_clean = clean.left.mean() / clean.right.mean()
     ratio_real = real.left.mean() / real.right.mean()
@@ -331,7 +315,11 @@ def test_scenes_span_near_and_far_parts_of_the_range():
     assert all(t <= cfg.max_disp + 1e-4 for t in tops)
 
 
-def test_new_config_values_are_checked():
+def test_config_rejects_values_out_of_range():
+    with pytest.raises(ValueError, match="min_disp"):
+        SyntheticConfig(min_disp=10, max_disp=5)
+    with pytest.raises(ValueError, match="max_slant"):
+        SyntheticConfig(max_slant=0.9)
     with pytest.raises(ValueError, match="max_thin"):
         SyntheticConfig(max_thin=-1)
     with pytest.raises(ValueError, match="min_range"):
