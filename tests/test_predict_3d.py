@@ -82,6 +82,29 @@ def _images(files):
 
 # ------------------------------------------------------------------------ one pair, each flag
 
+def test_outputs_chooses_the_disparity_files_written(files, tmp_path, capsys):
+    """--outputs writes just the files it names (the same bytes as the default run's), none
+    of them with `none`; a bad name is refused in one line before any work."""
+    full, some, bare = tmp_path / "full", tmp_path / "some", tmp_path / "bare"
+    assert _run("predict", *files["pair"], *files["model"], "--out", full) == 0
+    assert _run("predict", *files["pair"], *files["model"], "--outputs", "pfm,color",
+                "--out", some) == 0
+    assert sorted(p.name for p in some.glob("a_l_*")) == ["a_l_color.png", "a_l_disp.pfm"]
+    for name in ("a_l_color.png", "a_l_disp.pfm"):
+        assert (some / name).read_bytes() == (full / name).read_bytes(), name
+    assert _run("predict", *files["pair"], *files["model"], "--outputs", "none", "--confidence",
+                "--out", bare) == 0
+    assert sorted(p.name for p in bare.glob("a_l_*")) == ["a_l_confidence.png",
+                                                          "a_l_entropy.pfm"]
+    report = json.loads((bare / "predictions.json").read_text())
+    assert report["status"] == "completed" and len(report["pairs"]) == 1
+    capsys.readouterr()
+    (result,) = run_batch(tmp_path, ["predict", *files["pair"], *files["model"], "--outputs",
+                                     "pfm,jpeg", "--out", tmp_path / "never"])
+    assert_error(result, 2, "--outputs: expected a comma list of pfm, png, color, error, or none")
+    assert not (tmp_path / "never").exists()
+
+
 def test_depth_ply_render_confidence_and_keep(files, tmp_path, capsys):
     out, plain = tmp_path / "out", tmp_path / "plain"
     assert _run("predict", *files["pair"], *files["model"], "--out", plain) == 0

@@ -36,7 +36,7 @@ from ..inference.depth import write_depth
 from ..inference.metrics import MetricAverager, format_metrics, valid_mask
 from ..inference.pipeline import run_pipeline
 from ..inference.pointcloud import write_cloud_image, write_ply
-from ..inference.predict import write_prediction
+from ..inference.predict import OUTPUTS, write_prediction
 from ..inference.predictor import StereoPredictor, StereoResult
 from ..inference.visualize import write_disparity_image
 from ..signals import interrupts_deferred
@@ -235,6 +235,18 @@ def _check_outputs(args: argparse.Namespace, calibration: Optional[Calibration])
         raise CommandError("--lr-threshold needs --lr-check")
 
 
+def _output_names(text: str) -> Tuple[str, ...]:
+    """argparse type of ``--outputs``: names of OUTPUTS, comma-separated, or ``none``."""
+    if text.strip() == "none":
+        return ()
+    names = tuple(n.strip() for n in text.split(","))
+    unknown = [n for n in names if n not in OUTPUTS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"expected a comma list of {', '.join(OUTPUTS)}, or "
+                                         f"none; got {text!r}")
+    return names
+
+
 def _masked(args: argparse.Namespace) -> bool:
     """Whether a confidence mask applies (to depth and the cloud; written as NAME_mask.png)."""
     return args.max_entropy is not None or args.keep is not None or args.lr_check
@@ -306,6 +318,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     conf.add_argument("--lr-threshold", type=positive_float, metavar="PX",
                       help=f"largest left-right disagreement kept, pixels (default "
                            f"{DEFAULT_LR_THRESHOLD:g})")
+    parser.add_argument("--outputs", type=_output_names, default=OUTPUTS, metavar="LIST",
+                        help=f"which disparity files to write per pair, a comma list of "
+                             f"{', '.join(OUTPUTS)} (error: with --gt), or none (default: all; "
+                             f"the PNGs are most of the writing time)")
     parser.add_argument("--io-threads", type=positive_int, default=None, metavar="N",
                         help="threads writing outputs (half as many decode inputs) beside the "
                              "network (default: min(8, CPU count))")
@@ -348,7 +364,8 @@ def _write_frame(args: argparse.Namespace, out_dir: Path, maxdisp: int,
     """Write every output of one pair (the disparity files first, as before); returns its
     report entry (without metrics) and the frame."""
     r, stem = frame.result, frame.stem
-    paths = write_prediction(out_dir, stem, r.disparity, frame.gt, frame.gt_valid)
+    paths = write_prediction(out_dir, stem, r.disparity, frame.gt, frame.gt_valid,
+                             outputs=args.outputs)
     entry: dict = {"left": str(frame.pair.left), "right": str(frame.pair.right)}
     if args.confidence:
         paths.append(out_dir / f"{stem}_entropy.pfm")

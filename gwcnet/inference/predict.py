@@ -10,7 +10,7 @@ the input size.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional, Tuple, Union
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -23,7 +23,7 @@ from ..device import autocast
 from ..model.network import SIZE_MULTIPLE
 from .visualize import write_disparity_image, write_error_image
 
-__all__ = ["AMP_MODES", "predict", "write_prediction"]
+__all__ = ["AMP_MODES", "OUTPUTS", "predict", "write_prediction"]
 
 AMP_MODES = ("none", "bf16")
 
@@ -135,20 +135,35 @@ def predict(model: nn.Module, left: ImageLike, right: ImageLike,
     return disp
 
 
+# What write_prediction can write, by name (``gwcnet predict --outputs``): the float PFM, the
+# KITTI 16-bit PNG, the colour picture and, with ground truth, the error map.
+OUTPUTS = ("pfm", "png", "color", "error")
+
+
 def write_prediction(out_dir: Path, stem: str, disp: np.ndarray,
                      gt: Optional[np.ndarray] = None, gt_valid: Optional[np.ndarray] = None,
-                     vmax: Optional[float] = None) -> List[Path]:
+                     vmax: Optional[float] = None,
+                     outputs: Sequence[str] = OUTPUTS) -> List[Path]:
     """Write ``{stem}_disp.pfm`` (float), ``{stem}_disp.png`` (KITTI 16-bit) and
     ``{stem}_color.png`` (colour map with bar, range ``[0, vmax]``, default the largest
     disparity) into ``out_dir``; with ground truth (``[H, W]`` and its validity mask) also
-    ``{stem}_error.png``.  Returns the paths written."""
+    ``{stem}_error.png``.  ``outputs`` names those to write (of :data:`OUTPUTS`).  Returns
+    the paths written."""
+    unknown = set(outputs) - set(OUTPUTS)
+    if unknown:
+        raise ValueError(f"outputs must be among {', '.join(OUTPUTS)}; got {sorted(unknown)}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / f"{stem}_disp.pfm", out_dir / f"{stem}_disp.png",
-             out_dir / f"{stem}_color.png"]
-    write_pfm(paths[0], disp)
-    write_kitti_disparity(paths[1], disp)
-    write_disparity_image(paths[2], disp, vmax=vmax)
-    if gt is not None:
+    paths = []
+    if "pfm" in outputs:
+        paths.append(out_dir / f"{stem}_disp.pfm")
+        write_pfm(paths[-1], disp)
+    if "png" in outputs:
+        paths.append(out_dir / f"{stem}_disp.png")
+        write_kitti_disparity(paths[-1], disp)
+    if "color" in outputs:
+        paths.append(out_dir / f"{stem}_color.png")
+        write_disparity_image(paths[-1], disp, vmax=vmax)
+    if gt is not None and "error" in outputs:
         paths.append(out_dir / f"{stem}_error.png")
-        write_error_image(paths[3], disp, gt, gt_valid)
+        write_error_image(paths[-1], disp, gt, gt_valid)
     return paths
