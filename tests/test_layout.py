@@ -15,7 +15,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "gwcnet"
 
 # Lower number: lower layer.  A module may import its own layer and the ones below.
-LAYERS = {"errors": 0, "files": 0, "signals": 0, "device": 0,
+LAYERS = {"errors": 0, "files": 0, "lock": 0, "signals": 0, "device": 0,
           "model": 1, "data": 2, "inference": 3, "training": 4, "cli": 5,
           "__init__": 5, "__main__": 6}
 

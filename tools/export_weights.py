@@ -12,7 +12,9 @@ scores the float16 weights as users will load them, on the Motorcycle pair (full
 SGBM beside it where installed) and on the training run's synthetic validation scenes, writes
 the registry entry: file, SHA-256, size and the model card (training data, recipe, the command,
 steps, GPU and its time, scores), and checks that the file reloads to the model it scored.
-Commit the two files.
+Both files are replaced together or not at all: one that cannot be written (a full disk, a
+read-only folder) ends it with one line and status 1, the shipped pair unchanged.  Commit the
+two files.
 
     python tools/export_weights.py runs/gc/checkpoint_latest.ckpt \\
         --summary runs/gc/summary.json --motorcycle-log runs/gc/motorcycle.jsonl
@@ -28,12 +30,14 @@ the joined curve) replace the card's; the weights stay as they are.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Iterator
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -50,6 +54,7 @@ from gwcnet.model.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH, load_pre
                                read_registry, sha256_of)
 from gwcnet.data.synthetic import NATURAL_IMAGES  # noqa: E402
 from gwcnet.data.transforms import eval_transform, parse_size  # noqa: E402
+from gwcnet.files import WriteError, atomic_write_text, temporary_path, writing  # noqa: E402
 
 MAX_BYTES = 16 * 2 ** 20
 FP16_MAX = 65504.0
@@ -206,34 +211,89 @@ def main(argv: list[str] | None = None) -> int:
     card.update(card_override)
 
     out = a.registry.parent / f"{a.name}.fp16.ckpt"
-    save_model(model, out, step=ckpt.step,
-               extra={"kind": "gwcnet-pretrained", "name": a.name, "card": card})
-    size = out.stat().st_size
-    if size > MAX_BYTES:
-        out.unlink()
-        p.error(f"the float16 weights take {size} bytes, over the {MAX_BYTES} allowed for "
-                f"package data")
-    entry = dict(registry["models"].get(a.name, {}))
-    entry.update({"description": a.description or entry.get("description", ""),
-                  "file": out.name, "sha256": sha256_of(out), "bytes": size, "card": card})
-    registry["models"][a.name] = entry
-    tmp = a.registry.with_name(f".{a.registry.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(registry, indent=2) + "\n")
-    # Reload as users will, through the new entry before it replaces the old one: the same
-    # float32 values as the model just scored (which may sit on the scoring device).
     try:
-        shipped = load_pretrained(a.name, impl="reference", map_location="cpu", registry=tmp)
-        for (key, x), y in zip(shipped.state_dict().items(), expected.state_dict().values()):
-            if x.dtype != y.dtype or not torch.equal(x, y.cpu()):
-                raise SystemExit(f"export_weights: {out} reloads {key} differently ({x.dtype} "
-                                 f"vs {y.dtype}); the registry is left as it was")
-    except BaseException:
-        tmp.unlink()
-        raise
-    os.replace(tmp, a.registry)
-    print(f"wrote {out} ({size / 2 ** 20:.1f} MiB, sha256 {entry['sha256'][:16]}...) and the "
-          f"entry {a.name!r} of {a.registry}")
+        entry = register(model, expected, ckpt.step, card, out, a, registry, p)
+    except WriteError as exc:
+        # A full disk, a quota, a read-only package folder: the shipped files are as they were.
+        print(f"export_weights: error: {exc}; {out.name} and {a.registry.name} are unchanged",
+              file=sys.stderr)
+        return 1
+    print(f"wrote {out} ({entry['bytes'] / 2 ** 20:.1f} MiB, sha256 {entry['sha256'][:16]}...) "
+          f"and the entry {a.name!r} of {a.registry}")
     return 0
+
+
+@contextlib.contextmanager
+def _named(path: Path) -> Iterator[None]:
+    """A WriteError of the staged copy of ``path`` as one of ``path``, the file the user
+    knows."""
+    try:
+        yield
+    except WriteError as exc:
+        raise WriteError(path, exc) from exc
+
+
+def register(model, expected, step, card: dict, out: Path, a: argparse.Namespace,
+             registry: dict, p: argparse.ArgumentParser) -> dict:
+    """Write the float16 ``model`` to ``out`` and its entry into the registry ``a.registry``,
+    both or neither; returns the entry.
+
+    Every file is written under a temporary name first (where a full disk or a read-only
+    folder shows), the new weights are renamed into place with the old ones kept aside, and
+    if reloading them through the new entry fails they go back: the registry never names a
+    file whose digest is not its own.
+
+    Raises:
+        WriteError: a file could not be written; nothing shipped has changed.
+    """
+    staged, new_registry, old_weights = (temporary_path(out), temporary_path(a.registry),
+                                         temporary_path(out))
+    try:
+        with _named(out):
+            save_model(model, staged, step=step,
+                       extra={"kind": "gwcnet-pretrained", "name": a.name, "card": card})
+        size = staged.stat().st_size
+        if size > MAX_BYTES:
+            p.error(f"the float16 weights take {size} bytes, over the {MAX_BYTES} allowed for "
+                    f"package data")
+        entry = dict(registry["models"].get(a.name, {}))
+        entry.update({"description": a.description or entry.get("description", ""),
+                      "file": out.name, "sha256": sha256_of(staged), "bytes": size,
+                      "card": card})
+        registry["models"][a.name] = entry
+        with _named(a.registry):
+            atomic_write_text(new_registry, json.dumps(registry, indent=2) + "\n")
+        with writing(out):
+            if out.exists():
+                os.link(out, old_weights)  # a second name for the old weights, no copy
+            os.replace(staged, out)
+        try:
+            # Reload as users will, through the new entry before it replaces the old one:
+            # the same float32 values as the model just scored (which may sit on the scoring
+            # device).
+            shipped = load_pretrained(a.name, impl="reference", map_location="cpu",
+                                      registry=new_registry)
+            for (key, x), y in zip(shipped.state_dict().items(),
+                                   expected.state_dict().values()):
+                if x.dtype != y.dtype or not torch.equal(x, y.cpu()):
+                    raise SystemExit(f"export_weights: {out} reloads {key} differently "
+                                     f"({x.dtype} vs {y.dtype}); the registry is left as it "
+                                     f"was")
+            with writing(a.registry):
+                os.replace(new_registry, a.registry)
+        except BaseException:
+            if old_weights.exists():
+                os.replace(old_weights, out)
+            else:
+                with contextlib.suppress(OSError):  # the first error is the one to report
+                    out.unlink(missing_ok=True)
+            raise
+    finally:
+        for tmp in (staged, new_registry, old_weights):
+            # A read-only folder refuses even to unlink what is not there.
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+    return entry
 
 
 if __name__ == "__main__":

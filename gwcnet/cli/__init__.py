@@ -18,7 +18,12 @@ Errors and exit status, the same for every command:
   (a run that diverged, a file that could not be written, out of memory).  130 / 143 (128 +
   the signal number): stopped by SIGINT / SIGTERM, after saving what was complete.
 * Inputs and output folders are checked before the work, so that a failing command has
-  replaced none of the files an earlier run wrote.
+  replaced none of the files an earlier run wrote.  An output folder that another live
+  gwcnet command writes (its ``.gwcnet.lock``, :mod:`gwcnet.lock`) is refused: status 2.
+* A file that cannot be written once the work runs (a full disk, a quota, the file size
+  limit, a read-only file system, no permission): ``cannot write PATH: CAUSE``, status 1;
+  every file is written under a temporary name and renamed into place, so the earlier file
+  of that name (the last good checkpoint) is intact and no temporary is left.
 
 Commands raise :class:`~gwcnet.errors.CommandError` (message and exit status) for what they
 detect themselves; :func:`main` turns it, and the library's own error types (``ValueError``,
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import signal
 import sys
 import threading
@@ -40,6 +46,7 @@ from typing import List, Optional
 import torch
 
 from ..errors import EXIT_FAILURE, EXIT_USAGE, CommandError, Interrupted
+from ..files import WriteError
 from ..model.checkpoint import CheckpointError
 from .args import ArgumentParser
 
@@ -88,11 +95,24 @@ def _raise_interrupted(signum, frame) -> None:
     raise Interrupted(signum)
 
 
+# How torch's DataLoader re-raises an exception of a worker process: the worker's traceback
+# inside the message.
+_WORKER_FAILURE = re.compile(r"\ACaught \w+ in (?P<where>.+?)\.\nOriginal Traceback", re.S)
+
+
 def _one_line(err: BaseException) -> str:
+    if isinstance(err, WriteError):
+        return str(err)  # cannot write PATH: CAUSE
     if isinstance(err, OSError) and err.strerror and (err.filename or err.filename2):
         # os.replace(tmp, path) names both: the destination is the user's file.
         return f"{err.filename2 or err.filename}: {err.strerror}"
-    return str(err) or type(err).__name__
+    text = str(err) or type(err).__name__
+    worker = _WORKER_FAILURE.match(text)
+    if worker:
+        # The worker's own last line ("OSError: [Errno 28] No space left on device").
+        last = [line for line in text.splitlines() if line.strip()][-1].strip()
+        return f"{last} (in {worker['where']})"
+    return text
 
 
 def _run(args: argparse.Namespace) -> tuple[int, Optional[str]]:

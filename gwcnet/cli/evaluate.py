@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -14,10 +15,11 @@ from ..data.datasets import DEFAULT_PROTOCOL, StereoDataset, open_dataset
 from ..data.transforms import PROTOCOLS, eval_transform, parse_size
 from ..errors import Interrupted
 from ..files import prepare_output_dir
+from ..lock import FolderLock
 from ..inference.evaluate import (DEFAULT_SPLIT, default_workers, evaluate_dataset,
                                   synthetic_config, write_kitti_submission, write_report)
 from .args import check_maxdisp_fits, fraction, positive_int
-from .options import add_data_arguments, add_model_arguments, model_from_args
+from .options import LoadedModel, add_data_arguments, add_model_arguments, model_from_args
 
 __all__ = ["add_parser", "open_eval_dataset", "main"]
 
@@ -79,8 +81,9 @@ def _network_width(ds: StereoDataset) -> int | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run ``gwcnet evaluate``: the report folder is checked first, the metrics printed before
-    the report is written; Ctrl-C or SIGTERM stops early and writes the partial report."""
+    """Run ``gwcnet evaluate``: the report folder is checked and locked first (status 2 when
+    another gwcnet command writes there), the metrics printed before the report is written;
+    Ctrl-C or SIGTERM stops early and writes the partial report."""
     loaded = model_from_args(args)
     model = loaded.model
     ds, split, protocol = open_eval_dataset(args, model.maxdisp)
@@ -90,6 +93,15 @@ def main(args: argparse.Namespace) -> int:
             check_maxdisp_fits(args.maxdisp, width, f"the {args.dataset} images under the "
                                f"{protocol} protocol")
     out = prepare_output_dir(args.out)
+    # One evaluate (or other gwcnet command) at a time: two would write the same reports.
+    with FolderLock(out, "evaluate", option="--out"):
+        return _evaluate(args, loaded, ds, split, protocol, out)
+
+
+def _evaluate(args: argparse.Namespace, loaded: LoadedModel, ds: StereoDataset, split: str,
+              protocol: str, out: Path) -> int:
+    """The evaluation of ``main`` once the report folder ``out`` is this process's."""
+    model = loaded.model
     workers = default_workers(args.workers, loaded.device)
     count = min(len(ds), args.max_images or len(ds))
     print(f"evaluating {loaded.weights} ({model.name}, maxdisp {model.maxdisp}) on {count} "

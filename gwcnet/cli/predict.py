@@ -11,6 +11,7 @@ model (and its CUDA graph) busy; the rate is printed at the end."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
 import math
 import os
@@ -26,8 +27,8 @@ import torch
 from tqdm import tqdm
 
 from ..data.calib import UNITS, Calibration, read_calibration
-from ..data.io import CalibFileError, image_size, read_disparity, read_image, write_image
-from ..data.io import write_pfm
+from ..data.io import (CalibFileError, image_size, read_disparity, read_image, write_image,
+                       write_pfm)
 from ..data.lists import read_list
 from ..errors import EXIT_FAILURE, CommandError, Interrupted
 from ..files import prepare_output_dir, write_json
@@ -39,9 +40,10 @@ from ..inference.pointcloud import write_cloud_image, write_ply
 from ..inference.predict import OUTPUTS, write_prediction
 from ..inference.predictor import StereoPredictor, StereoResult
 from ..inference.visualize import write_disparity_image
+from ..lock import FolderLock
 from ..signals import interrupts_deferred
 from .args import check_maxdisp_fits, positive_float, positive_int
-from .options import add_model_arguments, model_from_args, warn_untrained
+from .options import LoadedModel, add_model_arguments, model_from_args, warn_untrained
 
 __all__ = ["Pair", "collect_pairs", "check_pairs", "calibration_from_args", "add_parser",
            "main"]
@@ -412,6 +414,15 @@ def main(args: argparse.Namespace) -> int:
     check_pairs(pairs, args.maxdisp, calibration)
     loaded = model_from_args(args)
     out_dir = prepare_output_dir(args.out)
+    # One predict (or other gwcnet command) at a time: two would write the same files.
+    with FolderLock(out_dir, "predict", option="--out"):
+        return _predict_into(args, pairs, calibration, loaded, out_dir)
+
+
+def _predict_into(args: argparse.Namespace, pairs: List[Pair],
+                  calibration: Optional[Calibration], loaded: LoadedModel,
+                  out_dir: Path) -> int:
+    """The pairs of :func:`main` once the output folder ``out_dir`` is this process's."""
     print(f"model {loaded.model.name}, maxdisp {loaded.model.maxdisp}, impl {args.impl}, "
           f"device {loaded.device}, amp {args.amp}; weights: {loaded.weights}", flush=True)
     if calibration is not None:
@@ -493,7 +504,9 @@ def main(args: argparse.Namespace) -> int:
                           f"{json_path} were written") from None
     except BaseException:
         bar.close()
-        write_report("failed")
+        # On a full disk the report may fail as well: the first error is the one to tell.
+        with contextlib.suppress(OSError):
+            write_report("failed")
         raise
     bar.close()
     elapsed = time.perf_counter() - start

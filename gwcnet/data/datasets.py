@@ -46,6 +46,7 @@ __all__ = [
     "SyntheticDataset",
     "collate",
     "worker_init",
+    "stop_workers",
     "open_dataset",
 ]
 
@@ -256,6 +257,20 @@ def worker_init(worker_id: int) -> None:
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def stop_workers(loader) -> None:
+    """End the worker processes of a DataLoader (its persistent workers) or of a DataLoader
+    iterator now, as the iterator's finaliser would.
+
+    For a loop that ends by an exception: its iterator is then often kept alive by a
+    reference cycle through the traceback (the exception of a worker, re-raised, always is)
+    until the garbage collector runs, and at exit multiprocessing terminates the workers
+    with SIGTERM, which they ignore (:func:`worker_init`), and waits for them: forever."""
+    iterator = getattr(loader, "_iterator", loader)  # a DataLoader's persistent iterator
+    shutdown = getattr(iterator, "_shutdown_workers", None)
+    if shutdown is not None:
+        shutdown()
 
 
 def collate(samples: list[dict]) -> dict:

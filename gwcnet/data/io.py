@@ -13,7 +13,9 @@ authors' masks ``disp_gt > 0`` also drop) are ``False`` in the mask and hold ``0
 so the array never carries NaN or inf into arithmetic.
 
 A malformed file raises a :class:`FileFormatError` (a ``ValueError``) naming the file and what is
-wrong; a missing file raises the usual ``FileNotFoundError``.
+wrong; a missing file raises the usual ``FileNotFoundError``.  The writers replace their file
+atomically: one that cannot be written (a full disk, ...) raises a
+:class:`~gwcnet.files.WriteError` and leaves no partial file.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from typing import Union
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
+
+from ..files import atomic_write
 
 __all__ = [
     "FileFormatError",
@@ -161,10 +165,9 @@ def write_pfm(path: PathLike, array: np.ndarray) -> None:
         raise ValueError(f"write_pfm({os.fspath(path)!r}): array must be [H, W] or [H, W, 3], "
                          f"got shape {arr.shape}")
     height, width = arr.shape[:2]
-    body = np.ascontiguousarray(arr[::-1], dtype="<f4").tobytes()
-    with open(path, "wb") as f:
-        f.write(f"{kind}\n{width} {height}\n-1\n".encode("ascii"))
-        f.write(body)
+    data = f"{kind}\n{width} {height}\n-1\n".encode("ascii") + np.ascontiguousarray(
+        arr[::-1], dtype="<f4").tobytes()
+    atomic_write(path, lambda f: f.write(data), sync=False)
 
 
 # ------------------------------------------------------------------------------- KITTI 16-bit PNG
@@ -215,8 +218,8 @@ def write_kitti_disparity(path: PathLike, disparity: np.ndarray,
                              f"{mask.shape}, expected {disp.shape}")
         mask = mask & finite
     scaled = np.clip(np.round(np.where(mask, disp, 0.0) * 256.0), 1, 65535)
-    out = np.where(mask, scaled, 0).astype(np.uint16)
-    Image.fromarray(out).save(path, format="PNG")
+    out = Image.fromarray(np.where(mask, scaled, 0).astype(np.uint16))
+    atomic_write(path, lambda f: out.save(f, format="PNG"), sync=False)
 
 
 def read_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -397,4 +400,5 @@ def write_image(path: PathLike, image: np.ndarray) -> None:
     if suffix not in _EXT_FORMAT:
         raise ValueError(f"write_image({os.fspath(path)!r}): unknown extension {suffix!r}, "
                          f"expected one of {sorted(_EXT_FORMAT)}")
-    Image.fromarray(arr).save(path, format=_EXT_FORMAT[suffix])
+    image = Image.fromarray(arr)
+    atomic_write(path, lambda f: image.save(f, format=_EXT_FORMAT[suffix]), sync=False)

@@ -30,11 +30,11 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
-from ..data.datasets import StereoDataset, collate, worker_init
+from ..data.datasets import StereoDataset, collate, stop_workers, worker_init
 from ..data.io import write_kitti_disparity
 from ..data.synthetic import SyntheticConfig
 from ..device import autocast
-from ..files import atomic_write, atomic_write_text, write_json
+from ..files import atomic_write, atomic_write_files, json_text
 from ..signals import StopSignals
 from .metrics import METRIC_NAMES, MetricAverager
 
@@ -113,9 +113,11 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
     def stopped() -> bool:
         return stop_on_interrupt and stop.signum is not None
 
+    batches = iter(loader)
     try:
         with stop:
-            for batch in tqdm(loader, desc="evaluate", disable=not progress, dynamic_ncols=True):
+            for batch in tqdm(batches, desc="evaluate", disable=not progress,
+                              total=len(loader), dynamic_ncols=True):
                 unreadable += batch["bad"]
                 if "left" not in batch:
                     if stopped():
@@ -162,6 +164,7 @@ def evaluate_dataset(model: nn.Module, dataset: StereoDataset, *, device: torch.
             raise
         interrupted = getattr(exc, "signum", signal.SIGINT)
     finally:
+        stop_workers(batches)  # now, however the loop ended (see stop_workers)
         model.train(was_training)
     summary = averager.summary()
     later = times[1:] or times
@@ -253,17 +256,19 @@ def _markdown(report: dict) -> str:
 
 
 def write_report(report: dict, out_dir: str | os.PathLike) -> tuple[Path, Path]:
-    """Write ``report_<dataset>_<split>.json`` (NaN as ``null``) and ``.md`` into ``out_dir``;
-    ``report_<dataset>_<split>_interrupted.*`` for an interrupted run, which leaves the report
-    of an earlier complete run in place."""
+    """Write ``report_<dataset>_<split>.json`` (NaN as ``null``) and ``.md`` into ``out_dir``,
+    both or (on a WriteError) neither; ``report_<dataset>_<split>_interrupted.*`` for an
+    interrupted run, which leaves the report of an earlier complete run in place."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = f"report_{report['dataset']}_{report['split']}"
     if report.get("interrupted"):
         stem += "_interrupted"
     json_path, md_path = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
-    write_json(json_path, report)
-    atomic_write_text(md_path, _markdown(report))
+    texts = {json_path: json_text(report), md_path: _markdown(report)}
+    # Both or neither: a failed write (a full disk) never pairs a new JSON with an old .md.
+    atomic_write_files([(path, lambda f, text=text: f.write(text.encode("utf-8")))
+                        for path, text in texts.items()])
     return json_path, md_path
 
 

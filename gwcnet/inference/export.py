@@ -30,17 +30,20 @@ See docs/export.md for loading them, TorchScript and TensorRT.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 import uuid
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Dict, Iterator, Optional, Sequence, Tuple, Union
+from typing import Callable, Dict, Iterator, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import Tensor, nn
 
+from ..files import atomic_write, writing
 from ..model.checkpoint import _unwrap
 from ..model.network import DEFAULT_MAXDISP, SIZE_MULTIPLE, GwcNet, build_model
 
@@ -228,15 +231,33 @@ def _output_path(path: PathLike, suffix: str) -> Path:
 @contextmanager
 def _atomic_output(path: Path) -> Iterator[Path]:
     """A temporary path beside ``path`` (same suffix) that becomes ``path`` on success: a
-    failed export leaves no partial file and keeps whatever was there."""
+    failed export leaves no partial file and keeps whatever was there; a write that fails
+    (a full disk, a read-only folder, ...) is a WriteError naming ``path``."""
     suffix = path.suffix
-    path.parent.mkdir(parents=True, exist_ok=True)
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp{suffix}")
     try:
-        yield tmp
-        os.replace(tmp, path)
+        with writing(path):
+            yield tmp
+            os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # where the folder became read-only meanwhile
+            tmp.unlink(missing_ok=True)
+
+
+def _write_archive(path: Path, write: Callable[[io.BytesIO], object]) -> Path:
+    """The .pt2 archive that ``write(buffer)`` makes, written to ``path`` atomically.
+
+    Made in memory first: torch's archive writer, meeting a failed write (a full disk),
+    raises and then throws again from its destructor, which aborts the whole process
+    (SIGABRT, no message).  The file itself is written by Python (a WriteError, the file at
+    ``path`` intact)."""
+    buffer = io.BytesIO()
+    write(buffer)
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def export_pt2(model: nn.Module, path: PathLike, *, batch: Optional[int] = None,
@@ -248,9 +269,7 @@ def export_pt2(model: nn.Module, path: PathLike, *, batch: Optional[int] = None,
     """
     path = _output_path(path, ".pt2")
     program = export_program(model, batch=batch, size=size, amp=amp)
-    with _atomic_output(path) as tmp:
-        torch.export.save(program, tmp)
-    return path
+    return _write_archive(path, lambda buffer: torch.export.save(program, buffer))
 
 
 def export_aoti(model: nn.Module, path: PathLike, *, batch: Optional[int] = None,
@@ -265,12 +284,9 @@ def export_aoti(model: nn.Module, path: PathLike, *, batch: Optional[int] = None
     path = _output_path(path, ".pt2")
     net = _unwrap(model)
     program = export_program(net, batch=batch, size=size, amp=amp)
-    with _atomic_output(path) as tmp:
-        torch._inductor.aoti_compile_and_package(
-            program, package_path=str(tmp),
-            inductor_configs={"aot_inductor.metadata": _metadata(net, amp)},
-        )
-    return path
+    return _write_archive(path, lambda buffer: torch._inductor.aoti_compile_and_package(
+        program, package_path=buffer,
+        inductor_configs={"aot_inductor.metadata": _metadata(net, amp)}))
 
 
 @contextmanager

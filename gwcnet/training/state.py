@@ -7,6 +7,7 @@ the clean-up of temporaries left by a process killed while writing one."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import random
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..files import remove_stale_temporaries, temporary_path
+from ..files import remove_stale_temporaries, temporary_path, writing
 from ..model.checkpoint import Checkpoint, CheckpointError, read_checkpoint, save_model
 
 __all__ = ["LATEST", "TrainingError", "Checkpoints", "find_resume_checkpoint", "check_resume",
@@ -83,8 +84,23 @@ class Checkpoints:
         except OSError:
             self.save(self.latest, net, step, state())
         else:
-            os.replace(tmp, self.latest)
+            try:
+                with writing(self.latest):
+                    os.replace(tmp, self.latest)
+            finally:
+                # Left only where the rename failed; a read-only folder refuses even to
+                # unlink what is not there.
+                with contextlib.suppress(OSError):
+                    tmp.unlink(missing_ok=True)
         self.last_saved_step = step
+
+    def kept(self, failed: Path | None = None) -> str:
+        """What a run that fails now leaves of its state, for its last message (``failed``:
+        the file that could not be written, if it was the latest checkpoint it goes unnamed)."""
+        if not self.latest.is_file():
+            return "no checkpoint had been written"
+        where = "" if failed == self.latest else f"{self.latest}, "
+        return f"the last good checkpoint, {where}step {self.last_saved_step}, is intact"
 
 
 def remove_temporaries(logdir: Path) -> None:

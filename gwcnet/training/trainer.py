@@ -13,6 +13,10 @@ Robustness:
   untouched); more than ``--max-nonfinite`` in a row stops the run;
 * unreadable samples are replaced by the next readable one, logged and counted; more than
   ``--max-bad-samples`` stops the run;
+* a file that cannot be written (a checkpoint, steps.csv, train.log, TensorBoard,
+  summary.json: a full disk, a quota, the file size limit, a read-only file system) stops the
+  run with a WriteError naming it; checkpoints are renamed into place whole, so the last good
+  one stays as it was;
 * SIGINT/SIGTERM finish the step in progress (one process: a signal between steps stops at
   once), write a checkpoint of that step and exit; a second SIGINT stops at once, saving
   nothing (the last checkpoint stays).  A checkpoint is never written with non-finite
@@ -44,11 +48,12 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader
 
+from ..data.datasets import stop_workers
 from ..errors import Interrupted
 from ..files import write_json
 from .build import check_options, training_data, training_model
 from .distributed import Runtime
-from .logs import RunLog, log_scalars, truncate_logs
+from .logs import LogFile, RunLog, log_scalars, truncate_logs
 from .schedule import final_step, learning_rate, parse_lrepochs
 from .state import (LATEST, Checkpoints, check_resume, find_resume_checkpoint, remove_temporaries,
                     restore_training_state, training_state)
@@ -69,8 +74,8 @@ class Trainer:
     ``step`` the steps done in total; a resumed run takes them from its checkpoint.
     """
 
-    def __init__(self, args: argparse.Namespace, rt: Runtime):
-        self.args, self.rt = args, rt
+    def __init__(self, args: argparse.Namespace, rt: Runtime, log_file: LogFile | None = None):
+        self.args, self.rt, self.log_file = args, rt, log_file
         self.logdir = Path(args.logdir)
         self.milestones, self.lr_factor = parse_lrepochs(args.lrepochs)
         self.local_batch, self.crop = check_options(args, rt)
@@ -140,7 +145,7 @@ class Trainer:
             torch.cuda.reset_peak_memory_stats(rt.device)
         self.checkpoints.last_saved_step = self.step
         with RunLog(self.logdir, rt, self.step, total_steps, tensorboard=not a.no_tensorboard,
-                    progress=not a.no_progress) as record, \
+                    progress=not a.no_progress, log_file=self.log_file) as record, \
                 StopRequest(rt.distributed) as stop_request:
             log.info("training %s (%s, maxdisp %d, impl %s, amp %s) on %s x %d, global batch "
                      "%d, %d steps/epoch, %d workers/process", self.net.name, self.net.variant,
@@ -180,12 +185,16 @@ class Trainer:
         ``"max_steps"`` or ``"interrupted"``."""
         a = self.args
         loader = self.data.loader(self.rt.device)
-        while self.epoch < a.epochs and self.step < total_steps:
-            if self._train_epoch(loader, total_steps, record, stop_request):
-                return "interrupted"
-            if self.batch_in_epoch < self.data.sampler.batches_per_epoch:
-                break  # --max-steps reached mid-epoch
-            self._end_epoch(total_steps, record.tb)
+        try:
+            while self.epoch < a.epochs and self.step < total_steps:
+                if self._train_epoch(loader, total_steps, record, stop_request):
+                    return "interrupted"
+                if self.batch_in_epoch < self.data.sampler.batches_per_epoch:
+                    break  # --max-steps reached mid-epoch
+                self._end_epoch(total_steps, record.tb)
+        except BaseException:
+            stop_workers(loader)  # else the process may wait for them at exit, forever
+            raise
         return "completed" if self.epoch >= a.epochs else "max_steps"
 
     def _train_epoch(self, loader: DataLoader, total_steps: int, record: RunLog,
@@ -225,6 +234,7 @@ class Trainer:
         samples_per_s = a.batch_size / (now - t_data)
         record.add_step(self.step, self.epoch, result, lr, now - t_data, t_step - t_data,
                         samples_per_s)
+        record.check()
         self.limits.check(self.step, batch, result, self.scaler)
         if not self.rt.is_main:
             return

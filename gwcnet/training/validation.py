@@ -15,7 +15,7 @@ from torch.utils.data import Dataset
 
 from ..data.datasets import DEFAULT_PROTOCOL, SyntheticDataset, open_dataset
 from ..data.transforms import denormalize, eval_transform, parse_size
-from ..files import json_safe
+from ..files import json_safe, writing
 from ..inference.evaluate import DEFAULT_SPLIT, evaluate_dataset, synthetic_config
 from .distributed import Runtime, barrier
 
@@ -71,7 +71,8 @@ class Validation:
                      m["thres1"], m["thres2"], m["thres3"])
             result = {"step": step, "epoch": epoch, "images": report["evaluated"],
                       **m, "time_per_image_s": report["timing"]["mean_after_first_s"]}
-            with open(self.logdir / "validation.jsonl", "a") as f:
+            path = self.logdir / "validation.jsonl"
+            with writing(path), open(path, "a") as f:
                 f.write(json.dumps(json_safe(result)) + "\n")
             if tb is not None:
                 for key, value in m.items():
