@@ -100,3 +100,20 @@ def make_middlebury_tree(root: Path, layout: str = "eval3") -> None:
             gt = disp.copy()
             gt[:3, :5] = np.inf  # unknown
             gio.write_pfm(d / ("disp0GT.pfm" if layout == "eval3" else "disp0.pfm"), gt)
+
+
+# The sample calib.txt of the Middlebury 2014 stereo page ("for one of the full-size training
+# image pairs"), for the calibration readers' tests.
+MIDDLEBURY_CALIB_SAMPLE = """cam0=[3997.684 0 1176.728; 0 3997.684 1011.728; 0 0 1]
+cam1=[3997.684 0 1307.839; 0 3997.684 1011.728; 0 0 1]
+doffs=131.111
+baseline=193.001
+width=2964
+height=1988
+ndisp=280
+isint=0
+vmin=31
+vmax=257
+dyavg=0.918
+dymax=1.516
+"""

@@ -15,26 +15,11 @@ from plyfile import PlyData
 from torch import nn
 
 import gwcnet
+from data_trees import MIDDLEBURY_CALIB_SAMPLE
 from gwcnet.data import io
 from gwcnet.data.calib import Calibration, read_calibration
 from gwcnet.data.io import CalibFileError
 from gwcnet.inference import confidence, depth as depth_mod, pointcloud
-
-# The sample calib.txt of the Middlebury 2014 stereo page ("for one of the full-size training
-# image pairs").
-MIDDLEBURY_SAMPLE = """cam0=[3997.684 0 1176.728; 0 3997.684 1011.728; 0 0 1]
-cam1=[3997.684 0 1307.839; 0 3997.684 1011.728; 0 0 1]
-doffs=131.111
-baseline=193.001
-width=2964
-height=1988
-ndisp=280
-isint=0
-vmin=31
-vmax=257
-dyavg=0.918
-dymax=1.516
-"""
 
 # KITTI raw data, 2011_09_26/calib_cam_to_cam.txt (the devkit's layout: calib_time, corner_dist,
 # then S, K, D, R, T, S_rect, R_rect, P_rect of cameras 00 to 03); cameras 00 and 01 shortened
@@ -88,14 +73,14 @@ def _write(tmp_path, name, text):
 # ------------------------------------------------------------------------------ calibration
 
 def test_middlebury_sample_calib(tmp_path):
-    calib = read_calibration(_write(tmp_path, "calib.txt", MIDDLEBURY_SAMPLE))
+    calib = read_calibration(_write(tmp_path, "calib.txt", MIDDLEBURY_CALIB_SAMPLE))
     assert (calib.focal, calib.cx, calib.cy) == (3997.684, 1176.728, 1011.728)
     assert (calib.doffs, calib.baseline, calib.unit) == (131.111, 193.001, "mm")
     assert (calib.width, calib.height) == (2964, 1988)
     # Middlebury's formula: Z = baseline * f / (d + doffs), in mm.
     assert calib.depth_of(100.0) == pytest.approx(193.001 * 3997.684 / 231.111)
     # The test pairs' files hold only the first 7 lines.
-    short = "\n".join(MIDDLEBURY_SAMPLE.splitlines()[:7]) + "\n"
+    short = "\n".join(MIDDLEBURY_CALIB_SAMPLE.splitlines()[:7]) + "\n"
     assert read_calibration(_write(tmp_path, "short.txt", short)) == calib.__class__(
         **{**calib.to_dict(), "source": str(tmp_path / "short.txt")})
 
@@ -117,15 +102,15 @@ def _replace(text, old, new):
 
 
 @pytest.mark.parametrize("text, message", [
-    (_replace(MIDDLEBURY_SAMPLE, "baseline=193.001\n", ""), "missing required keys ['baseline']"),
-    (_replace(MIDDLEBURY_SAMPLE, "doffs=131.111", "doffs=13.1"),
+    (_replace(MIDDLEBURY_CALIB_SAMPLE, "baseline=193.001\n", ""), "missing required keys ['baseline']"),
+    (_replace(MIDDLEBURY_CALIB_SAMPLE, "doffs=131.111", "doffs=13.1"),
      "doffs=13.1 but cam1's cx - cam0's cx is 131.111"),
-    (_replace(MIDDLEBURY_SAMPLE, "cam1=[3997.684 0 1307.839; 0 3997.684",
+    (_replace(MIDDLEBURY_CALIB_SAMPLE, "cam1=[3997.684 0 1307.839; 0 3997.684",
               "cam1=[3990 0 1307.839; 0 3990"), "different focal lengths"),
-    (_replace(MIDDLEBURY_SAMPLE, "0 3997.684 1011.728; 0 0 1]\ncam1",
+    (_replace(MIDDLEBURY_CALIB_SAMPLE, "0 3997.684 1011.728; 0 0 1]\ncam1",
               "0 3997.684 1011.728; 0 1 1]\ncam1"), "cam0 must be [f 0 cx; 0 f cy; 0 0 1]"),
-    (_replace(MIDDLEBURY_SAMPLE, "baseline=193.001", "baseline=-193.001"), "baseline=-193.001"),
-    (_replace(MIDDLEBURY_SAMPLE, "baseline=193.001", "baseline=far"),
+    (_replace(MIDDLEBURY_CALIB_SAMPLE, "baseline=193.001", "baseline=-193.001"), "baseline=-193.001"),
+    (_replace(MIDDLEBURY_CALIB_SAMPLE, "baseline=193.001", "baseline=far"),
      "baseline must be a number, got 'far'"),
     ("\n".join(line for line in KITTI_CAM_TO_CAM.splitlines()
                if not line.startswith("P_rect_03")), "missing P_rect_03"),

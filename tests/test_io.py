@@ -7,6 +7,7 @@ import zlib
 
 import numpy as np
 import pytest
+from data_trees import MIDDLEBURY_CALIB_SAMPLE
 from PIL import Image
 
 from gwcnet.data import io
@@ -175,20 +176,8 @@ def test_read_disparity_dispatch(tmp_path):
 
 # ------------------------------------------------------------------------------- calib.txt
 
-CALIB = """cam0=[3997.684 0 1176.728; 0 3997.684 1011.728; 0 0 1]
-cam1=[3997.684 0 1307.839; 0 3997.684 1011.728; 0 0 1]
-doffs=131.111
-baseline=193.001
-width=2964
-height=1988
-ndisp=280
-isint=0
-vmin=31
-vmax=257
-dyavg=0.918
-dymax=1.516
-
-"""
+# Followed by a blank line, as files in the wild are.
+CALIB = MIDDLEBURY_CALIB_SAMPLE + "\n"
 
 
 def test_read_middlebury_calib(tmp_path):

@@ -11,7 +11,8 @@ from ..errors import EXIT_USAGE, CommandError
 from ..model.network import SIZE_MULTIPLE
 
 __all__ = ["ArgumentParser", "positive_int", "non_negative_int", "positive_float", "fraction",
-           "maxdisp_value", "padded_width", "check_maxdisp_fits"]
+           "finite_float", "non_negative_float", "share", "maxdisp_value", "padded_width",
+           "check_maxdisp_fits"]
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -50,21 +51,38 @@ def maxdisp_value(text: str) -> int:
 
 def positive_float(text: str) -> float:
     """argparse type: a finite number > 0."""
-    value = _float(text)
+    value = finite_float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
 
 
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
 def fraction(text: str) -> float:
     """argparse type: a number in [0, 1] (a probability or a share)."""
-    value = _float(text)
+    value = finite_float(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
     return value
 
 
-def _float(text: str) -> float:
+def share(text: str) -> float:
+    """argparse type: a share in (0, 1] (of pixels kept, say)."""
+    value = finite_float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
     try:
         value = float(text)
     except ValueError:

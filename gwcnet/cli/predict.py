@@ -42,7 +42,8 @@ from ..inference.predictor import StereoPredictor, StereoResult
 from ..inference.visualize import write_disparity_image
 from ..lock import FolderLock
 from ..signals import interrupts_deferred
-from .args import check_maxdisp_fits, positive_float, positive_int
+from .args import (check_maxdisp_fits, finite_float, non_negative_float, positive_float,
+                   positive_int, share)
 from .options import LoadedModel, add_model_arguments, model_from_args, warn_untrained
 
 __all__ = ["Pair", "collect_pairs", "check_pairs", "calibration_from_args", "add_parser",
@@ -157,33 +158,6 @@ def _output_stems(pairs: Sequence[Pair]) -> List[str]:
 
 # ------------------------------------------------------------------------ options and checks
 
-def _finite(text: str) -> float:
-    """argparse type: a finite number."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    value = _finite(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
-
-def _share(text: str) -> float:
-    """argparse type: a share in (0, 1]."""
-    value = _finite(text)
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
-    return value
-
-
 _PLAIN_CALIB = ("focal", "baseline", "cx", "cy", "doffs", "unit")
 
 
@@ -283,11 +257,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     cal.add_argument("--focal", type=positive_float, metavar="F", help="focal length, pixels")
     cal.add_argument("--baseline", type=positive_float, metavar="B",
                      help="distance between the camera centres, in --unit")
-    cal.add_argument("--cx", type=_finite, help="principal point x, pixels (default: the image "
+    cal.add_argument("--cx", type=finite_float, help="principal point x, pixels (default: the image "
                                                 "centre)")
-    cal.add_argument("--cy", type=_finite, help="principal point y, pixels (default: the image "
+    cal.add_argument("--cy", type=finite_float, help="principal point y, pixels (default: the image "
                                                 "centre)")
-    cal.add_argument("--doffs", type=_finite, help="cx of the right view minus cx of the left, "
+    cal.add_argument("--doffs", type=finite_float, help="cx of the right view minus cx of the left, "
                                                    "pixels (default 0)")
     cal.add_argument("--unit", choices=tuple(UNITS), help="unit of --baseline and of depth "
                                                           "(default m)")
@@ -309,9 +283,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     conf.add_argument("--confidence", action="store_true",
                       help="write NAME_entropy.pfm (nats: 0 certain, log(maxdisp) uniform) "
                            "and its picture NAME_confidence.png")
-    conf.add_argument("--max-entropy", type=_non_negative, metavar="E",
+    conf.add_argument("--max-entropy", type=non_negative_float, metavar="E",
                       help="mask out pixels of entropy above E nats")
-    conf.add_argument("--keep", type=_share, metavar="R",
+    conf.add_argument("--keep", type=share, metavar="R",
                       help="mask out all but the share R in (0, 1] of the pixels, those of "
                            "lowest entropy")
     conf.add_argument("--lr-check", action="store_true",
