@@ -17,8 +17,8 @@ calls, each between CUDA events (``time.perf_counter`` on the CPU); the median, 
 are reported, with the peak allocated GPU memory of the timed calls.  fp32 runs with TF32
 off in both processes unless ``--tf32`` (so that "fp32" means float32 arithmetic; eager and
 the package read the same flags).  Without ``--loadckpt`` the weights are
-``gwcnet.inference.export.untrained_model``'s: random, but with matching costs of order 1, so that the
-comparison is not dominated by near-ties of a saturated softmax.
+``gwcnet.inference.export.untrained_model``'s: random, but with matching costs of order 1, so
+that the comparison is not dominated by near-ties of a saturated softmax.
 
 Results: a table on stdout and ``export.csv`` / ``.json`` (``--quick``: ``export-quick``) with
 the environment, in ``bench/results/<device-slug>/`` or ``--out-dir``.

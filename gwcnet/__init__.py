@@ -3,9 +3,9 @@
 ``build_model(name, maxdisp=192, impl="fused", **variant)``
     a new GwcNet-g / GwcNet-gc (``gwcnet.model.network``).
 ``load_model(path, impl="fused", map_location="cpu")`` / ``save_model(model, path, ...)``
-    checkpoints in the authors' or the project's format (``gwcnet.model.network.checkpoint``).
+    checkpoints in the authors' or the project's format (``gwcnet.model.checkpoint``).
 ``load_pretrained(name="gwcnet-gc-synthetic", impl="fused", map_location="cpu")``
-    the weights that ship with the package, with their model card (``gwcnet.model.network.pretrained``).
+    the weights that ship with the package, with their model card (``gwcnet.model.pretrained``).
 ``predict``
     the inference helper of ``gwcnet.inference.predict``, imported on first access so that
     importing ``gwcnet`` stays light.

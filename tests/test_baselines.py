@@ -1,5 +1,5 @@
-"""gwcnet.inference.baselines: the invalid-pixel fill, the scores over finite ground truth, OpenCV SGBM on
-the Motorcycle pair (skipped without OpenCV) and the demo's comparison table."""
+"""gwcnet.inference.baselines: the invalid-pixel fill, the scores over finite ground truth,
+OpenCV SGBM on the Motorcycle pair (skipped without OpenCV) and the demo's comparison table."""
 
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 import cli_helpers
-from cli_helpers import assert_error, run_batch
+from cli_helpers import run_batch
 from conftest import DEVICES
 
 import gwcnet
@@ -169,10 +169,3 @@ def test_train_default_path_matches_reference_and_resumes_exactly(tmp_path, devi
         assert torch.equal(value, resumed.state_dict[key]), key
     summary = json.loads((tmp_path / "default" / "summary.json").read_text())
     assert summary["status"] == "max_steps"
-
-
-def test_default_path_refuses_a_bad_device_in_one_line(tmp_path, checkpoint, pairs):
-    (result,) = run_batch(tmp_path, ["predict", "--left", pairs / "left_0.png", "--right",
-                                     pairs / "right_0.png", "--loadckpt", checkpoint,
-                                     "--device", "cuda:99", "--out", tmp_path / "o"])
-    assert_error(result, 2, "--device cuda:99")

@@ -1,4 +1,5 @@
-"""The fast path (gwcnet.model.layers, gwcnet.model.kernels) against the modules path (``fast=False``).
+"""The fast path (gwcnet.model.layers, gwcnet.model.kernels) against the modules path
+(``fast=False``).
 
 The same model computes the same function on both paths: outputs, parameter gradients and
 BatchNorm running statistics in train mode, outputs in eval mode (float64 and float32, odd

@@ -50,8 +50,8 @@ from gwcnet.model.checkpoint import CheckpointError, read_checkpoint, save_model
 from gwcnet.inference.demo import load_motorcycle, predict_motorcycle  # noqa: E402
 from gwcnet.inference.evaluate import evaluate_dataset, synthetic_config  # noqa: E402
 from gwcnet.model.network import build_model, resolve_variant  # noqa: E402
-from gwcnet.model.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH, load_pretrained,  # noqa: E402
-                               read_registry, sha256_of)
+from gwcnet.model.pretrained import (DEFAULT_PRETRAINED, REGISTRY_PATH,  # noqa: E402
+                                     load_pretrained, read_registry, sha256_of)
 from gwcnet.data.synthetic import NATURAL_IMAGES  # noqa: E402
 from gwcnet.data.transforms import eval_transform, parse_size  # noqa: E402
 from gwcnet.files import WriteError, atomic_write_text, temporary_path, writing  # noqa: E402

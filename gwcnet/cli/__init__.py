@@ -27,7 +27,7 @@ Errors and exit status, the same for every command:
 
 Commands raise :class:`~gwcnet.errors.CommandError` (message and exit status) for what they
 detect themselves; :func:`main` turns it, and the library's own error types (``ValueError``,
-``FileNotFoundError``, :class:`~gwcnet.model.network.checkpoint.CheckpointError`: status 2;
+``FileNotFoundError``, :class:`~gwcnet.model.checkpoint.CheckpointError`: status 2;
 ``OSError``: status 1), into the line above.  The library never imports this package: the
 commands sit on top of it (``gwcnet.cli.args`` and ``gwcnet.cli.options`` hold what several
 commands share).  Anything else is a bug and keeps its traceback.

@@ -75,7 +75,8 @@ def _model_from_args(args: argparse.Namespace, device: torch.device) -> Tuple[Gw
                              "--untrained to export random weights")
         model = untrained_model(args.model or "gwcnet-gc", args.maxdisp or DEFAULT_MAXDISP,
                                 args.impl)
-        return model.to(device), "UNTRAINED (random weights, gwcnet.inference.export.untrained_model)"
+        return model.to(device), ("UNTRAINED (random weights, "
+                                  "gwcnet.inference.export.untrained_model)")
     model = load_model(path, impl=args.impl, map_location=device, maxdisp=args.maxdisp)
     if args.model is not None and args.model != model.name:
         raise ValueError(f"--model {args.model} but checkpoint {path} holds a {model.name}")

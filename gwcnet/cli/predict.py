@@ -257,12 +257,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     cal.add_argument("--focal", type=positive_float, metavar="F", help="focal length, pixels")
     cal.add_argument("--baseline", type=positive_float, metavar="B",
                      help="distance between the camera centres, in --unit")
-    cal.add_argument("--cx", type=finite_float, help="principal point x, pixels (default: the image "
-                                                "centre)")
-    cal.add_argument("--cy", type=finite_float, help="principal point y, pixels (default: the image "
-                                                "centre)")
-    cal.add_argument("--doffs", type=finite_float, help="cx of the right view minus cx of the left, "
-                                                   "pixels (default 0)")
+    cal.add_argument("--cx", type=finite_float,
+                     help="principal point x, pixels (default: the image centre)")
+    cal.add_argument("--cy", type=finite_float,
+                     help="principal point y, pixels (default: the image centre)")
+    cal.add_argument("--doffs", type=finite_float,
+                     help="cx of the right view minus cx of the left, pixels (default 0)")
     cal.add_argument("--unit", choices=tuple(UNITS), help="unit of --baseline and of depth "
                                                           "(default m)")
     out3d = parser.add_argument_group("3D outputs (need a calibration)")

@@ -19,27 +19,18 @@ kind.
 
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Union
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
-from torch import Tensor
+
+from .arrays import Array, as_tensor, like
 
 __all__ = ["entropy_threshold", "entropy_mask", "left_right_consistency", "keep_ratio_curve",
            "DEFAULT_LR_THRESHOLD"]
 
-Array = Union[np.ndarray, Tensor]
-
 # Pixels whose left and right disparities differ by more than this fail the left-right check.
 DEFAULT_LR_THRESHOLD = 1.0
-
-
-def _tensor(x: Array) -> Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
-
-
-def _like(t: Tensor, reference: Array) -> Array:
-    return t.cpu().numpy() if isinstance(reference, np.ndarray) else t
 
 
 def entropy_threshold(entropy: Array, keep: float) -> float:
@@ -47,7 +38,7 @@ def entropy_threshold(entropy: Array, keep: float) -> float:
     ``entropy`` (any shape) lies: the ``keep`` quantile (the largest entropy for 1)."""
     if not 0.0 < keep <= 1.0:
         raise ValueError(f"keep must be in (0, 1], got {keep}")
-    e = _tensor(entropy).flatten().double()
+    e = as_tensor(entropy).flatten().double()
     e = e[torch.isfinite(e)]
     if e.numel() == 0:
         return float("nan")
@@ -62,12 +53,12 @@ def entropy_mask(entropy: Array, max_entropy: Optional[float] = None,
     every finite pixel.  Non-finite entropies are never kept."""
     if max_entropy is not None and keep is not None:
         raise ValueError("give max_entropy or keep, not both")
-    e = _tensor(entropy)
+    e = as_tensor(entropy)
     mask = torch.isfinite(e)
     limit = entropy_threshold(e, keep) if keep is not None else max_entropy
     if limit is not None:
         mask &= e <= limit
-    return _like(mask, entropy)
+    return like(mask, entropy)
 
 
 def left_right_consistency(disp_left: Array, disp_right: Array,
@@ -85,7 +76,7 @@ def left_right_consistency(disp_left: Array, disp_right: Array,
         match falls outside the right image, or where either disparity is not finite.  The
         right disparity is read between pixels by linear interpolation.
     """
-    dl, dr = _tensor(disp_left), _tensor(disp_right)
+    dl, dr = as_tensor(disp_left), as_tensor(disp_right)
     if dl.shape != dr.shape:
         raise ValueError(f"disp_left and disp_right must have one shape, got "
                          f"{tuple(dl.shape)} and {tuple(dr.shape)}")
@@ -100,7 +91,7 @@ def left_right_consistency(disp_left: Array, disp_right: Array,
     frac = xr - x0.float()
     dr_at = (1 - frac) * dr.gather(-1, x0) + frac * dr.gather(-1, x1)
     ok = inside & torch.isfinite(dr_at) & ((dl - dr_at).abs() <= threshold)
-    return _like(ok, disp_left)
+    return like(ok, disp_left)
 
 
 def keep_ratio_curve(error: np.ndarray, score: np.ndarray, ratios: Sequence[float],

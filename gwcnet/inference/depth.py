@@ -19,33 +19,22 @@ of the input's kind.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional, Tuple, Union
+from typing import List, Optional, Tuple
 
 import numpy as np
 import torch
-from torch import Tensor
-
 from PIL import Image
 
 from ..data.calib import Calibration
 from ..data.io import write_image, write_pfm
+from .arrays import Array, as_tensor, like
 from .visualize import disparity_image
 
 __all__ = ["depth_from_disparity", "points_from_depth", "colors_of", "depth_png_values",
            "DEPTH_PNG_MAX_MM", "write_depth"]
 
-Array = Union[np.ndarray, Tensor]
-
 # The largest depth the 16-bit millimetre PNG holds (65.535 m); deeper pixels are written as 0.
 DEPTH_PNG_MAX_MM = 65535
-
-
-def _tensor(x: Array) -> Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
-
-
-def _like(t: Tensor, reference: Array) -> Array:
-    return t.cpu().numpy() if isinstance(reference, np.ndarray) else t
 
 
 def depth_from_disparity(disparity: Array, calib: Calibration, mask: Optional[Array] = None,
@@ -63,7 +52,7 @@ def depth_from_disparity(disparity: Array, calib: Calibration, mask: Optional[Ar
         ``(depth, valid)``: float32 depth in ``calib.unit``, NaN where not valid, and the bool
         validity map (see the module docstring), both the shape of ``disparity``.
     """
-    d = _tensor(disparity)
+    d = as_tensor(disparity)
     shifted = d.float() + calib.doffs
     valid = torch.isfinite(shifted) & (shifted > 0)
     depth = (calib.baseline * calib.focal) / torch.where(valid, shifted, 1.0)
@@ -72,13 +61,13 @@ def depth_from_disparity(disparity: Array, calib: Calibration, mask: Optional[Ar
     if max_depth is not None:
         valid &= depth <= max_depth
     if mask is not None:
-        m = _tensor(mask).to(device=d.device, dtype=torch.bool)
+        m = as_tensor(mask).to(device=d.device, dtype=torch.bool)
         if m.shape != d.shape:
             raise ValueError(f"mask has shape {tuple(m.shape)}, expected the disparity's "
                              f"{tuple(d.shape)}")
         valid &= m
     depth = torch.where(valid, depth, float("nan"))
-    return _like(depth, disparity), _like(valid, disparity)
+    return like(depth, disparity), like(valid, disparity)
 
 
 def points_from_depth(depth: Array, calib: Calibration, valid: Optional[Array] = None) -> Array:
@@ -94,10 +83,10 @@ def points_from_depth(depth: Array, calib: Calibration, valid: Optional[Array] =
         forward), one per valid pixel in row-major order (``np.flatnonzero(valid)``), never a
         non-finite value.
     """
-    z = _tensor(depth).float()
+    z = as_tensor(depth).float()
     if z.dim() != 2:
         raise ValueError(f"depth must be [H, W], got shape {tuple(z.shape)}")
-    keep = torch.isfinite(z) if valid is None else _tensor(valid).to(z.device, torch.bool)
+    keep = torch.isfinite(z) if valid is None else as_tensor(valid).to(z.device, torch.bool)
     keep = keep & torch.isfinite(z)
     h, w = z.shape
     cx, cy = calib.principal_point(h, w)
@@ -105,7 +94,7 @@ def points_from_depth(depth: Array, calib: Calibration, valid: Optional[Array] =
     zs = z[v, u]
     xs = (u.float() - cx) * zs / calib.focal
     ys = (v.float() - cy) * zs / calib.focal
-    return _like(torch.stack((xs, ys, zs), dim=1), depth)
+    return like(torch.stack((xs, ys, zs), dim=1), depth)
 
 
 def colors_of(image: Array, valid: Array) -> Array:
@@ -116,7 +105,7 @@ def colors_of(image: Array, valid: Array) -> Array:
     """
     if isinstance(image, np.ndarray):
         return np.asarray(image)[np.asarray(valid, dtype=bool)]
-    keep = _tensor(valid).to(image.device, torch.bool)
+    keep = as_tensor(valid).to(image.device, torch.bool)
     return image.permute(1, 2, 0)[keep]
 
 

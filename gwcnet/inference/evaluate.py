@@ -1,8 +1,8 @@
 """Evaluation of a network on a data set (``gwcnet evaluate``) and the KITTI submission writer.
 
 Metrics are the authors': on the pixels with valid ground truth and ``gt < maxdisp``, per image
-(:mod:`gwcnet.inference.metrics`), averaged over images, skipping images with less than 10% valid pixels:
-EPE, D1 (error > 3 px and > 5% of the true disparity), > 1/2/3 px (> 2 px is Middlebury's
+(:mod:`gwcnet.inference.metrics`), averaged over images, skipping images with less than 10%
+valid pixels: EPE, D1 (error > 3 px and > 5% of the true disparity), > 1/2/3 px (> 2 px is Middlebury's
 bad-2.0).  Each run writes ``report_<dataset>_<split>.json`` and ``.md`` with the means, the
 per-image values and the network's time per image (``..._interrupted.json`` and ``.md``, for
 the images done, when Ctrl-C or SIGTERM stops it).

@@ -23,7 +23,7 @@ from ..device import autocast
 from ..model.network import SIZE_MULTIPLE
 from .visualize import write_disparity_image, write_error_image
 
-__all__ = ["AMP_MODES", "OUTPUTS", "predict", "write_prediction"]
+__all__ = ["AMP_MODES", "OUTPUTS", "predict", "check_image_values", "write_prediction"]
 
 AMP_MODES = ("none", "bf16")
 
@@ -57,18 +57,30 @@ def _to_unit_batch(image: ImageLike, name: str, device: torch.device) -> Tuple[T
         t = t.unsqueeze(0)
     if t.numel() == 0:
         raise ValueError(f"{name}: the image is empty (shape {list(image.shape)})")
-    if t.dtype == torch.uint8:
-        return t.float() / 255.0, batched
-    if not t.dtype.is_floating_point:
+    if t.dtype.is_floating_point:
+        t = t.float()  # the range is judged in float32, the type the network gets
+    check_image_values(t, name)
+    return (t.float() / 255.0 if t.dtype == torch.uint8 else t), batched
+
+
+def check_image_values(image: Tensor, name: str) -> None:
+    """Refuse an image (tensor of any shape) that is neither uint8 (0..255) nor floating point
+    in [0, 1].
+
+    Raises:
+        TypeError: another dtype.
+        ValueError: floating-point values outside [0, 1] (the message names ``name``).
+    """
+    if image.dtype == torch.uint8:
+        return
+    if not image.dtype.is_floating_point:
         raise TypeError(f"{name}: images must be uint8 (0..255) or floating point (0..1), got "
-                        f"{t.dtype}")
-    t = t.float()
-    lo, hi = float(t.min()), float(t.max())
+                        f"{image.dtype}")
+    lo, hi = torch.aminmax(image)
     # A 0..255 float image would be silently mis-normalised: refuse it instead.
-    if not (0.0 <= lo and hi <= 1.0):
+    if not (0.0 <= float(lo) and float(hi) <= 1.0):
         raise ValueError(f"{name}: floating-point images must lie in [0, 1], got values in "
-                         f"[{lo:g}, {hi:g}] (pass uint8 for 0..255 data)")
-    return t, batched
+                         f"[{float(lo):g}, {float(hi):g}] (pass uint8 for 0..255 data)")
 
 
 def _normalise_and_pad(images: Tensor) -> Tuple[Tensor, int]:

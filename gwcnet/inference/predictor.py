@@ -35,7 +35,7 @@ from ..model.network import SIZE_MULTIPLE
 from ..model.pretrained import DEFAULT_PRETRAINED, available, load_pretrained
 from .confidence import DEFAULT_LR_THRESHOLD, entropy_mask, left_right_consistency
 from .depth import colors_of, depth_from_disparity, points_from_depth
-from .predict import AMP_MODES
+from .predict import AMP_MODES, check_image_values
 
 __all__ = ["StereoPredictor", "StereoResult"]
 
@@ -102,15 +102,7 @@ def _image(image: ImageInput, name: str) -> Tensor:
                         f"{type(image).__name__}")
     if t.shape[1] == 0 or t.shape[2] == 0:
         raise ValueError(f"{name}: the image is empty ({t.shape[2]}x{t.shape[1]})")
-    if t.dtype != torch.uint8 and not t.dtype.is_floating_point:
-        raise TypeError(f"{name}: images must be uint8 (0..255) or floating point (0..1), got "
-                        f"{t.dtype}")
-    if t.dtype.is_floating_point:
-        lo, hi = torch.aminmax(t)
-        # A 0..255 float image would be silently mis-normalised: refuse it instead.
-        if not (0.0 <= float(lo) and float(hi) <= 1.0):
-            raise ValueError(f"{name}: floating-point images must lie in [0, 1], got values "
-                             f"in [{float(lo):g}, {float(hi):g}] (pass uint8 for 0..255 data)")
+    check_image_values(t, name)
     return t
 
 

@@ -25,9 +25,9 @@ from torch import nn
 
 from .checkpoint import CheckpointError, load_model
 
-__all__ = ["DEFAULT_PRETRAINED", "WEIGHTS_ENV", "REGISTRY_PATH", "PretrainedError", "WeightsNotShipped",
-           "read_registry", "available", "model_card", "weights_path", "load_pretrained",
-           "sha256_of"]
+__all__ = ["DEFAULT_PRETRAINED", "WEIGHTS_ENV", "REGISTRY_PATH", "PretrainedError",
+           "WeightsNotShipped", "read_registry", "available", "model_card", "weights_path",
+           "load_pretrained", "sha256_of"]
 
 DEFAULT_PRETRAINED = "gwcnet-gc-synthetic"
 # A checkpoint the commands run when no --loadckpt is given, before DEFAULT_PRETRAINED.
